@@ -1,0 +1,3 @@
+from didi_cli.cli import main
+
+main()

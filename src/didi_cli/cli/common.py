@@ -1,0 +1,95 @@
+"""What every command shares: options, output (one JSON object or tables), progress."""
+
+from __future__ import annotations
+
+import json
+import sys
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich.console import Console
+from rich.progress import (
+    BarColumn,
+    DownloadColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeRemainingColumn,
+    TransferSpeedColumn,
+)
+
+from didi_cli.errors import UsageError
+from didi_cli.store import Artifact, Store, default_root
+
+StoreOpt = Annotated[
+    Path | None,
+    typer.Option("--store", help="Artifact store root [env: DIDI_STORE; default: ./artifacts]."),
+]
+JsonOpt = Annotated[
+    bool, typer.Option("--json", help="Print exactly one JSON object on stdout (logs go to stderr).")
+]
+SeedOpt = Annotated[int | None, typer.Option("--seed", help="Random seed.")]
+ConfigOpt = Annotated[
+    Path | None, typer.Option("--config", help="TOML file of config values (overridden by --set).")
+]
+SetOpt = Annotated[
+    list[str] | None, typer.Option("--set", help="Override a config value: key=value (repeatable).")
+]
+
+stderr = Console(stderr=True, highlight=False)
+stdout = Console(highlight=False)
+
+
+def open_store(root: Path | None) -> Store:
+    store = Store(root if root is not None else default_root())
+    stderr.print(f"[dim]store: {store.root.resolve()}[/dim]")
+    return store
+
+
+def read_piped_ref() -> str:
+    """The ``"artifact"`` of the JSON object a previous ``--json`` command printed."""
+    if sys.stdin.isatty():
+        raise UsageError("reference '-' reads standard input, but it is a terminal",
+                         hint="pipe in the output of a didi command run with --json")
+    text = sys.stdin.read().strip()
+    try:
+        obj = json.loads(text.splitlines()[-1] if text else "")
+    except (json.JSONDecodeError, IndexError):
+        raise UsageError("standard input holds no JSON object",
+                         hint="pipe in the output of a didi command run with --json") from None
+    ref = obj.get("artifact") if isinstance(obj, dict) else None
+    if not ref:
+        err = obj.get("error", {}).get("message") if isinstance(obj, dict) else None
+        reason = f" (it failed: {err})" if err else ""
+        raise UsageError(f"the previous command produced no artifact{reason}", hint="fix that command first")
+    return str(ref)
+
+
+def resolve(store: Store, ref: str) -> Artifact:
+    return store.resolve(read_piped_ref() if ref == "-" else ref)
+
+
+def emit_json(obj: dict[str, Any]) -> None:
+    sys.stdout.write(json.dumps(obj, sort_keys=True) + "\n")
+    sys.stdout.flush()
+
+
+@contextmanager
+def progress_bar(description: str, *, bytes_: bool = False) -> Iterator[Callable[[int, int | None], None]]:
+    """Yields update(done, total). Draws on stderr only when stderr is a terminal."""
+    if not stderr.is_terminal:
+        yield lambda done, total: None
+        return
+    columns = [TextColumn("{task.description}"), BarColumn()]
+    columns += [DownloadColumn(), TransferSpeedColumn()] if bytes_ else [MofNCompleteColumn()]
+    columns.append(TimeRemainingColumn())
+    with Progress(*columns, console=stderr, transient=True) as bar:
+        task = bar.add_task(description, total=None)
+
+        def update(done: int, total: int | None) -> None:
+            bar.update(task, completed=done, total=total)
+
+        yield update

@@ -1,0 +1,53 @@
+"""``didi doctor``: what a bug report needs (versions, device, store)."""
+
+from __future__ import annotations
+
+import importlib.metadata
+import os
+import platform
+import sys
+
+from rich.table import Table
+
+from didi_cli import __version__
+from didi_cli.cli.common import JsonOpt, StoreOpt, emit_json, stdout
+from didi_cli.store import Store, default_root
+
+_PACKAGES = ("torch", "numpy", "h5py", "pydantic", "typer", "rich", "gymnasium", "pymunk", "shapely",
+             "zarr", "numcodecs", "mujoco")
+
+
+def doctor(store: StoreOpt = None, json_: JsonOpt = False) -> None:
+    """Print versions, the compute device and the store path."""
+    versions = {}
+    for package in _PACKAGES:
+        try:
+            versions[package] = importlib.metadata.version(package)
+        except importlib.metadata.PackageNotFoundError:
+            versions[package] = "not installed"
+    import torch
+
+    root = (store if store is not None else default_root()).resolve()
+    report = {
+        "didi": __version__,
+        "python": sys.version.split()[0],
+        "platform": platform.platform(),
+        "packages": versions,
+        "cuda_available": torch.cuda.is_available(),
+        "cuda_device": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None,
+        "torch_threads": torch.get_num_threads(),
+        "store": str(root),
+        "store_artifacts": len(Store(root).list()),
+        "MUJOCO_GL": os.environ.get("MUJOCO_GL"),
+    }
+    if json_:
+        emit_json({"artifact": None, **report})
+        return
+    table = Table("what", "value", show_header=False)
+    for key, value in report.items():
+        if key == "packages":
+            for package, version in versions.items():
+                table.add_row(package, version)
+        else:
+            table.add_row(key, str(value))
+    stdout.print(table)

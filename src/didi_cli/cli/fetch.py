@@ -1,0 +1,104 @@
+"""``didi fetch-data``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.markup import escape
+from rich.table import Column, Table
+
+from didi_cli.cli.common import (
+    ConfigOpt,
+    JsonOpt,
+    SeedOpt,
+    SetOpt,
+    StoreOpt,
+    emit_json,
+    open_store,
+    progress_bar,
+    stderr,
+    stdout,
+)
+from didi_cli.data.fetch import fetch
+from didi_cli.data.registry import load_registry
+from didi_cli.errors import UsageError
+from didi_cli.store import Store, default_root
+
+
+def fetch_data(
+    name: Annotated[str | None, typer.Argument(help="Dataset name from datasets.toml (see --list).")] = None,
+    from_: Annotated[
+        Path | None,
+        typer.Option("--from", help="Import a local copy: D4RL HDF5, Minari directory, zarr dir or zip."),
+    ] = None,
+    fmt: Annotated[
+        str | None, typer.Option("--format", help="d4rl | minari | zarr (detected when left out).")
+    ] = None,
+    env: Annotated[str | None, typer.Option("--env", help="Simulator id the data belongs to.")] = None,
+    list_: Annotated[bool, typer.Option("--list", help="List the known datasets and exit.")] = False,
+    force: Annotated[
+        bool, typer.Option("--force", help="Publish a new version even if an identical one exists.")
+    ] = False,
+    seed: SeedOpt = None,
+    config: ConfigOpt = None,
+    set_: SetOpt = None,
+    store: StoreOpt = None,
+    json_: JsonOpt = False,
+) -> None:
+    """Fetch a dataset (download, import or generate) into the store as dataset/NAME."""
+    if list_:
+        _list(Store(store if store is not None else default_root()), json_)
+        return
+    if name is None:
+        raise UsageError("fetch-data needs a dataset NAME", hint="see `didi fetch-data --list`")
+    st = open_store(store)
+    with progress_bar("download", bytes_=True) as dl, progress_bar("episodes") as eps:
+        result = fetch(
+            st,
+            name,
+            from_path=from_,
+            fmt=fmt,
+            env=env,
+            seed=seed,
+            config_file=config,
+            sets=tuple(set_ or ()),
+            force=force,
+            log=lambda msg: stderr.print(escape(msg)),
+            download_progress=dl,
+            episode_progress=eps,
+        )
+    manifest = result.artifact.manifest
+    if json_:
+        emit_json({
+            "artifact": manifest.ref,
+            "path": str(result.artifact.path),
+            "reused": result.reused,
+            "metrics": manifest.metrics,
+        })
+        return
+    stdout.print(f"{manifest.ref}  {result.artifact.path}")
+    m = manifest.metrics
+    stdout.print(
+        f"{int(m['episodes'])} episodes, {int(m['transitions'])} transitions, "
+        f"obs_dim {int(m['obs_dim'])}, act_dim {int(m['act_dim'])}; see `didi show {manifest.ref}`"
+    )
+
+
+def _list(store: Store, json_: bool) -> None:
+    registry = load_registry()
+    have = {m.name for m in store.list("dataset")}
+    if json_:
+        emit_json({
+            "artifact": None,
+            "datasets": [
+                {**e.model_dump(exclude={"params"}), "in_store": e.name in have} for e in registry.values()
+            ],
+        })
+        return
+    table = Table(Column("name", no_wrap=True), Column("format", no_wrap=True),
+                  Column("env", no_wrap=True), "stored", "description")
+    for e in registry.values():
+        table.add_row(e.name, e.format, e.env or "", "yes" if e.name in have else "", e.description)
+    stdout.print(table)

@@ -1,0 +1,99 @@
+"""Configuration: TOML files and ``--set key=value`` overrides, validated by pydantic.
+
+Every component declares a frozen pydantic model with ``extra="forbid"``; this module
+merges defaults < registry/preset values < ``--config FILE`` < ``--set`` (later wins) and
+turns validation failures into one-line usage errors that list the valid keys.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any, TypeVar
+
+from pydantic import BaseModel, ConfigDict, ValidationError
+
+from didi_cli.errors import UsageError
+
+M = TypeVar("M", bound=BaseModel)
+
+
+class Config(BaseModel):
+    """Base of every component's config: unknown keys are errors, values are immutable.
+
+    Numbers given for text fields are taken as text, so ``--set shape=7`` means "7".
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True, coerce_numbers_to_str=True)
+
+
+def parse_set(items: Sequence[str]) -> dict[str, Any]:
+    """Turns ``["a.b=1", "c=x"]`` into ``{"a": {"b": 1}, "c": "x"}``; values are TOML literals."""
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, raw = item.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise UsageError(f"--set expects key=value, got '{item}'", hint="write it as --set key=value")
+        try:
+            value = tomllib.loads(f"v = {raw.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = raw.strip()  # a bare word is a string
+        node = out
+        *parents, leaf = key.split(".")
+        for part in parents:
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise UsageError(f"--set {key}: '{part}' is not a table", hint="check the key path")
+        node[leaf] = value
+    return out
+
+
+def load_toml(path: Path) -> dict[str, Any]:
+    if not path.is_file():
+        raise UsageError(f"config file not found: {path}", hint="check the --config path")
+    try:
+        return tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise UsageError(f"config file {path} is not valid TOML ({exc})", hint="fix the file") from None
+
+
+def merge(base: Mapping[str, Any], override: Mapping[str, Any]) -> dict[str, Any]:
+    """Deep merge; override wins."""
+    out = dict(base)
+    for key, value in override.items():
+        if isinstance(value, Mapping) and isinstance(out.get(key), Mapping):
+            out[key] = merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def resolve(
+    model: type[M],
+    *,
+    preset: Mapping[str, Any] | None = None,
+    config_file: Path | None = None,
+    sets: Sequence[str] = (),
+    overrides: Mapping[str, Any] | None = None,
+) -> M:
+    """Builds ``model`` from defaults < preset < config file < --set < explicit overrides."""
+    values: dict[str, Any] = dict(preset or {})
+    if config_file is not None:
+        values = merge(values, load_toml(config_file))
+    values = merge(values, parse_set(sets))
+    values = merge(values, {k: v for k, v in (overrides or {}).items() if v is not None})
+    try:
+        return model.model_validate(values)
+    except ValidationError as exc:
+        raise usage_error_from(exc, model) from None
+
+
+def usage_error_from(exc: ValidationError, model: type[BaseModel]) -> UsageError:
+    err = exc.errors()[0]
+    key = ".".join(str(p) for p in err["loc"])
+    valid = ", ".join(model.model_fields)
+    if err["type"] == "extra_forbidden":
+        return UsageError(f"unknown config key '{key}'", hint=f"valid keys are: {valid}")
+    return UsageError(f"config key '{key}': {err['msg']}", hint=f"valid keys are: {valid}")

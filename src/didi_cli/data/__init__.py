@@ -1,0 +1,1 @@
+"""Offline behaviour data: the canonical episode layout, importers, registry."""

@@ -1,0 +1,128 @@
+"""HTTP(S) downloads that resume, verify and never leave a half file under the final name.
+
+Bytes go to ``<name>.part``; a later call resumes it with a Range request. Only a file
+whose sha256 matches is renamed to ``<name>``. Entries without a known sha256 record the
+digest of their first download (trust on first use) in ``sha256.json`` beside the files,
+and later downloads are checked against it.
+"""
+
+from __future__ import annotations
+
+import http.client
+import json
+import os
+import socket
+import urllib.error
+import urllib.request
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from didi_cli.errors import IntegrityError, NetworkError
+from didi_cli.store import sha256_file
+
+Progress = Callable[[int, int | None], None]  # (bytes so far, total bytes or None)
+CHUNK = 1 << 16
+TIMEOUT_S = 30.0
+
+
+@dataclass(frozen=True)
+class Downloaded:
+    path: Path
+    sha256: str
+    recorded: bool  # True when the digest was unknown and has just been recorded
+
+
+def _known_hashes(folder: Path) -> dict[str, str]:
+    path = folder / "sha256.json"
+    if not path.is_file():
+        return {}
+    data = json.loads(path.read_text())
+    return {str(k): str(v) for k, v in data.items()}
+
+
+def _record_hash(folder: Path, url: str, digest: str) -> None:
+    hashes = _known_hashes(folder)
+    hashes[url] = digest
+    tmp = folder / "sha256.json.tmp"
+    tmp.write_text(json.dumps(hashes, indent=2, sort_keys=True) + "\n")
+    os.replace(tmp, folder / "sha256.json")
+
+
+def download(
+    url: str,
+    folder: Path,
+    *,
+    filename: str,
+    sha256: str = "",
+    from_hint: str,
+    progress: Progress | None = None,
+) -> Downloaded:
+    """Downloads ``url`` into ``folder/filename`` (resuming), verified against ``sha256``.
+
+    ``from_hint`` is the command that imports a local copy instead; it is named in the
+    error when the host cannot be reached.
+    """
+    folder.mkdir(parents=True, exist_ok=True)
+    expected = sha256 or _known_hashes(folder).get(url, "")
+    final = folder / filename
+    if final.is_file() and expected and sha256_file(final) == expected:
+        return Downloaded(path=final, sha256=expected, recorded=False)
+    part = folder / f"{filename}.part"
+    _fetch_to_part(url, part, from_hint=from_hint, progress=progress)
+    digest = sha256_file(part)
+    if expected and digest != expected:
+        part.unlink()
+        raise IntegrityError(
+            f"checksum mismatch for {url}: expected sha256 {expected[:16]}..., got {digest[:16]}...",
+            hint="the damaged download was removed; run the command again, or import a "
+            "verified copy with --from PATH",
+        )
+    os.replace(part, final)
+    recorded = not expected
+    if recorded:
+        _record_hash(folder, url, digest)
+    return Downloaded(path=final, sha256=digest, recorded=recorded)
+
+
+def _fetch_to_part(url: str, part: Path, *, from_hint: str, progress: Progress | None) -> None:
+    have = part.stat().st_size if part.exists() else 0
+    request = urllib.request.Request(url, headers={"User-Agent": "didi"})
+    if have:
+        request.add_header("Range", f"bytes={have}-")
+    try:
+        response = urllib.request.urlopen(request, timeout=TIMEOUT_S)
+    except urllib.error.HTTPError as exc:
+        if exc.code == 416 and have:
+            return  # the part already holds the whole file; the checksum decides
+        raise NetworkError(f"{url} answered HTTP {exc.code} {exc.reason}", hint=from_hint) from None
+    except (urllib.error.URLError, TimeoutError, OSError) as exc:
+        reason = getattr(exc, "reason", exc)
+        raise NetworkError(f"cannot reach {_host(url)} ({reason})", hint=from_hint) from None
+    with response:
+        resumed = have and response.status == 206
+        mode = "ab" if resumed else "wb"
+        done = have if resumed else 0
+        length = response.headers.get("Content-Length")
+        total = done + int(length) if length is not None else None
+        try:
+            with part.open(mode) as f:
+                while block := response.read(CHUNK):
+                    f.write(block)
+                    done += len(block)
+                    if progress:
+                        progress(done, total)
+        except (http.client.IncompleteRead, TimeoutError, socket.timeout, ConnectionError, OSError) as exc:
+            raise NetworkError(
+                f"download of {url} was cut after {done} bytes ({type(exc).__name__})",
+                hint="run the command again to resume, or " + from_hint,
+            ) from None
+    if total is not None and done < total:
+        raise NetworkError(
+            f"download of {url} was cut after {done} of {total} bytes",
+            hint="run the command again to resume, or " + from_hint,
+        )
+
+
+def _host(url: str) -> str:
+    return urllib.request.urlparse(url).netloc or url

@@ -1,0 +1,229 @@
+"""The canonical flat-episode layout shared by every dataset in didi.
+
+Arrays are D4RL-compatible: one row per transition, episodes end where
+``terminals | timeouts``. Evaluation-only labels (such as the scripted strategy of a
+generated transition) live in a separate ``EvalLabels`` object and a separate HDF5 group
+(``infos/``); :func:`read_episodes`, which training uses, never opens that group.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+
+from didi_cli.errors import DataError
+
+FloatArray = npt.NDArray[np.float32]
+BoolArray = npt.NDArray[np.bool_]
+IntArray = npt.NDArray[np.int64]
+
+CANONICAL_KEYS = ("observations", "actions", "rewards", "terminals", "timeouts")
+
+
+@dataclass(frozen=True)
+class Episodes:
+    """Flat transitions.
+
+    observations: (N, obs_dim) float32; actions: (N, act_dim) float32;
+    rewards: (N,) float32; terminals, timeouts: (N,) bool.
+    """
+
+    observations: FloatArray
+    actions: FloatArray
+    rewards: FloatArray
+    terminals: BoolArray
+    timeouts: BoolArray
+
+    @property
+    def num_transitions(self) -> int:
+        return int(self.observations.shape[0])
+
+    @property
+    def obs_dim(self) -> int:
+        return int(self.observations.shape[1])
+
+    @property
+    def act_dim(self) -> int:
+        return int(self.actions.shape[1])
+
+    @property
+    def episode_ends(self) -> IntArray:
+        """One-past-the-end index of each episode, (E,) int64."""
+        return (np.flatnonzero(self.terminals | self.timeouts) + 1).astype(np.int64)
+
+    @property
+    def episode_starts(self) -> IntArray:
+        ends = self.episode_ends
+        return np.concatenate([[0], ends[:-1]]).astype(np.int64)
+
+    @property
+    def num_episodes(self) -> int:
+        return int(self.episode_ends.shape[0])
+
+    def episode_slices(self) -> list[slice]:
+        return [slice(int(s), int(e)) for s, e in zip(self.episode_starts, self.episode_ends, strict=True)]
+
+
+@dataclass(frozen=True)
+class EvalLabels:
+    """Labels that only evaluation may read. mode: (N,) int64, one per transition."""
+
+    mode: IntArray
+    names: tuple[str, ...] = field(default_factory=tuple)
+
+
+def from_episode_list(
+    observations: list[npt.ArrayLike],
+    actions: list[npt.ArrayLike],
+    rewards: list[npt.ArrayLike] | None = None,
+    terminated: list[bool] | None = None,
+    *,
+    source: str,
+) -> Episodes:
+    """Builds flat Episodes from per-episode arrays (T_i rows each).
+
+    The last row of episode i is marked terminal when terminated[i], else timeout.
+    """
+    if not observations:
+        raise DataError(f"{source} holds no episodes", hint="check that the file is the dataset you meant")
+    lengths = [len(np.asarray(o)) for o in observations]
+    for i, (n, a) in enumerate(zip(lengths, actions, strict=True)):
+        if n == 0:
+            raise DataError(f"{source}: episode {i} is empty", hint="remove empty episodes from the source")
+        if len(np.asarray(a)) != n:
+            raise DataError(
+                f"{source}: episode {i} has {n} observations but {len(np.asarray(a))} actions",
+                hint="every episode needs one action per observation",
+            )
+    ends = np.cumsum(lengths) - 1
+    terminals = np.zeros(sum(lengths), dtype=bool)
+    timeouts = np.zeros(sum(lengths), dtype=bool)
+    for i, end in enumerate(ends):
+        if terminated is not None and terminated[i]:
+            terminals[end] = True
+        else:
+            timeouts[end] = True
+    rew = (
+        np.concatenate([np.asarray(r, dtype=np.float32).reshape(-1) for r in rewards])
+        if rewards is not None
+        else np.zeros(sum(lengths), dtype=np.float32)
+    )
+    episodes = Episodes(
+        observations=_as_2d(np.concatenate([np.asarray(o, dtype=np.float32) for o in observations])),
+        actions=_as_2d(np.concatenate([np.asarray(a, dtype=np.float32) for a in actions])),
+        rewards=rew,
+        terminals=terminals,
+        timeouts=timeouts,
+    )
+    validate(episodes, source=source)
+    return episodes
+
+
+def _as_2d(array: np.ndarray) -> FloatArray:
+    return array.reshape(array.shape[0], -1).astype(np.float32, copy=False)
+
+
+def validate(episodes: Episodes, *, source: str) -> None:
+    """Raises DataError naming the first problem: shapes, lengths, NaN/inf, empty data."""
+    n = episodes.observations.shape[0]
+    if n == 0:
+        raise DataError(f"{source} holds no transitions", hint="check that the file is the dataset you meant")
+    if episodes.observations.ndim != 2 or episodes.actions.ndim != 2:
+        raise DataError(
+            f"{source}: observations and actions must be 2-D (N, dim), got "
+            f"{episodes.observations.shape} and {episodes.actions.shape}",
+            hint="flatten per-step arrays to one row per transition",
+        )
+    for key in CANONICAL_KEYS[1:]:
+        length = getattr(episodes, key).shape[0]
+        if length != n:
+            raise DataError(
+                f"{source}: '{key}' has {length} rows but 'observations' has {n}",
+                hint="every array needs one row per transition",
+            )
+    for key in ("observations", "actions", "rewards"):
+        values = getattr(episodes, key)
+        bad = ~np.isfinite(values)
+        if bad.any():
+            row = int(np.argwhere(bad)[0][0])
+            raise DataError(
+                f"{source}: '{key}' holds {int(bad.sum())} NaN or inf values (first at row {row})",
+                hint="clean or drop those transitions before importing",
+            )
+    if not (episodes.terminals[-1] or episodes.timeouts[-1]):
+        raise DataError(
+            f"{source}: the last transition ends no episode",
+            hint="mark it in 'timeouts' (or 'terminals') so every episode is closed",
+        )
+
+
+def write_episodes(path: Path, episodes: Episodes, labels: EvalLabels | None = None, **attrs: str) -> None:
+    """Writes the canonical HDF5 layout; labels go to the separate 'infos/' group."""
+    import h5py
+
+    with h5py.File(path, "w") as f:
+        for key in CANONICAL_KEYS:
+            f.create_dataset(key, data=getattr(episodes, key))
+        if labels is not None:
+            info = f.create_group("infos")
+            info.create_dataset("mode", data=labels.mode)
+            info.attrs["mode_names"] = list(labels.names)
+        for key, value in attrs.items():
+            f.attrs[key] = value
+
+
+def open_h5(path: Path):  # type: ignore[no-untyped-def]
+    import h5py
+
+    if not path.exists():
+        raise DataError(f"file not found: {path}", hint="check the path, or fetch the dataset again")
+    try:
+        return h5py.File(path, "r")
+    except OSError as exc:
+        raise DataError(
+            f"{path} is not a readable HDF5 file ({first_line(exc)})",
+            hint="the file is truncated or corrupt: download or export it again",
+        ) from None
+
+
+def first_line(exc: BaseException) -> str:
+    return str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+
+
+def read_episodes(path: Path) -> Episodes:
+    """Reads and validates the canonical arrays. Never reads 'infos/'."""
+    with open_h5(path) as f:
+        missing = [k for k in CANONICAL_KEYS if k not in f]
+        if missing:
+            raise DataError(
+                f"{path} lacks the key(s) {', '.join(missing)}",
+                hint=f"a didi dataset file holds {', '.join(CANONICAL_KEYS)}",
+            )
+        try:
+            arrays = {k: f[k][()] for k in CANONICAL_KEYS}
+        except OSError as exc:
+            raise DataError(
+                f"{path} could not be read ({first_line(exc)})",
+                hint="the file is truncated or corrupt: download or export it again",
+            ) from None
+    episodes = Episodes(
+        observations=_as_2d(np.asarray(arrays["observations"])),
+        actions=_as_2d(np.asarray(arrays["actions"])),
+        rewards=np.asarray(arrays["rewards"], dtype=np.float32).reshape(-1),
+        terminals=np.asarray(arrays["terminals"], dtype=bool).reshape(-1),
+        timeouts=np.asarray(arrays["timeouts"], dtype=bool).reshape(-1),
+    )
+    validate(episodes, source=str(path))
+    return episodes
+
+
+def read_eval_labels(path: Path) -> EvalLabels | None:
+    """Evaluation only: the per-transition strategy labels, or None when absent."""
+    with open_h5(path) as f:
+        if "infos/mode" not in f:
+            return None
+        names = tuple(str(n) for n in f["infos"].attrs.get("mode_names", ()))
+        return EvalLabels(mode=np.asarray(f["infos/mode"][()], dtype=np.int64), names=names)

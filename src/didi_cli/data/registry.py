@@ -1,0 +1,82 @@
+"""The dataset registry: ``datasets.toml`` names every dataset didi can fetch by name."""
+
+from __future__ import annotations
+
+import os
+import tomllib
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from didi_cli.errors import DataError, UsageError
+
+Format = Literal["zarr", "d4rl", "minari", "generated"]
+
+
+class DatasetEntry(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    name: str
+    description: str
+    format: Format
+    env: str | None = None
+    url: str | None = None
+    sha256: str = ""
+    member: str | None = None
+    generator: str | None = None
+    params: dict[str, Any] = Field(default_factory=dict)
+
+    @model_validator(mode="after")
+    def _source(self) -> DatasetEntry:
+        if self.format == "generated" and not self.generator:
+            raise ValueError("a generated dataset needs 'generator'")
+        if self.format != "generated" and not self.url:
+            raise ValueError("a downloaded dataset needs 'url'")
+        return self
+
+    @property
+    def filename(self) -> str:
+        assert self.url is not None
+        return self.url.rstrip("/").rsplit("/", 1)[-1]
+
+
+def _registry_files() -> list[Path]:
+    here = Path(__file__).resolve()
+    packaged = here.parent.parent / "datasets.toml"  # in a wheel
+    repo = here.parents[3] / "datasets.toml"  # in a source checkout
+    files = [packaged if packaged.is_file() else repo]
+    extra = os.environ.get("DIDI_DATASETS")
+    if extra:
+        files.append(Path(extra))
+    return files
+
+
+def load_registry() -> dict[str, DatasetEntry]:
+    entries: dict[str, DatasetEntry] = {}
+    for path in _registry_files():
+        if not path.is_file():
+            raise DataError(f"dataset registry not found: {path}", hint="reinstall didi or fix DIDI_DATASETS")
+        try:
+            raw = tomllib.loads(path.read_text())
+        except tomllib.TOMLDecodeError as exc:
+            raise DataError(f"{path} is not valid TOML ({exc})", hint="fix the registry file") from None
+        for name, table in raw.items():
+            try:
+                entries[name] = DatasetEntry.model_validate({"name": name, **table})
+            except ValidationError as exc:
+                first = exc.errors()[0]
+                raise DataError(
+                    f"{path}: entry '{name}' is invalid ({first['msg']})", hint="fix the registry file"
+                ) from None
+    return entries
+
+
+def lookup(name: str) -> DatasetEntry:
+    registry = load_registry()
+    if name in registry:
+        return registry[name]
+    raise UsageError(
+        f"unknown dataset '{name}'",
+        hint="see `didi fetch-data --list`, or import a local copy with --from PATH",
+    )
