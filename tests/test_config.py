@@ -3,6 +3,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+
 from didi_cli.config import Config, parse_set, resolve
 from didi_cli.errors import UsageError
 
@@ -15,14 +16,24 @@ class Toy(Config):
 
 def test_parse_set_reads_toml_literals_and_dotted_keys() -> None:
     assert parse_set(["a=1", "b=x", "c.d=2.5", "e=true", 'f="quoted"']) == {
-        "a": 1, "b": "x", "c": {"d": 2.5}, "e": True, "f": "quoted"}
+        "a": 1,
+        "b": "x",
+        "c": {"d": 2.5},
+        "e": True,
+        "f": "quoted",
+    }
 
 
 def test_later_sources_win(tmp_path: Path) -> None:
     file = tmp_path / "c.toml"
     file.write_text("episodes = 20\nshape = 'F'\n")
-    conf = resolve(Toy, preset={"episodes": 5, "rate": 0.1}, config_file=file, sets=["shape=7"],
-                   overrides={"rate": None})
+    conf = resolve(
+        Toy,
+        preset={"episodes": 5, "rate": 0.1},
+        config_file=file,
+        sets=["shape=7"],
+        overrides={"rate": None},
+    )
     assert conf == Toy(episodes=20, shape="7", rate=0.1)
 
 

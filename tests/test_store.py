@@ -30,7 +30,13 @@ def test_publish_versions_manifest_and_resolve(tmp_path: Path) -> None:
     latest = store.resolve("dataset/toy")
     assert latest.ref == "dataset/toy@v2"
     m = latest.manifest
-    assert (m.kind, m.name, m.version, m.config, m.metrics) == ("dataset", "toy", 2, {"payload": "b"}, {"episodes": 3.0})
+    assert (m.kind, m.name, m.version, m.config, m.metrics) == (
+        "dataset",
+        "toy",
+        2,
+        {"payload": "b"},
+        {"episodes": 3.0},
+    )
     assert m.files["data.txt"].sha256 == sha256_file(latest.path / "data.txt")
     assert m.parents[0].ref == "http://example/x"
     assert store.resolve("dataset/toy@v1").file("data.txt").read_text() == "a"
@@ -81,7 +87,11 @@ _RACE = (
 
 def test_concurrent_publishers_get_distinct_versions(tmp_path: Path) -> None:
     procs = [
-        subprocess.Popen([sys.executable, "-c", _RACE, str(tmp_path), f"w{w}-"], stdout=subprocess.PIPE, text=True)
+        subprocess.Popen(
+            [sys.executable, "-c", _RACE, str(tmp_path), f"w{w}-"],
+            stdout=subprocess.PIPE,
+            text=True,
+        )
         for w in range(3)
     ]
     refs = [ref for p in procs for ref in p.communicate(timeout=120)[0].split()]
@@ -102,13 +112,17 @@ def test_killed_writer_leaves_nothing_that_looks_finished(tmp_path: Path) -> Non
         "    (d.dir / 'part.bin').write_bytes(b'0' * 1000)\n"
         "    print('writing', flush=True); time.sleep(60)\n"
     )
-    proc = subprocess.Popen([sys.executable, "-c", script, str(tmp_path)], stdout=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", script, str(tmp_path)], stdout=subprocess.PIPE, text=True
+    )
     assert proc.stdout is not None and proc.stdout.readline().strip() == "writing"
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     store = Store(tmp_path)
     assert store.list() == [] and store.versions("dataset", "slow") == []
-    assert not (tmp_path / "dataset" / "slow").exists() or not any((tmp_path / "dataset" / "slow").iterdir())
+    assert not (tmp_path / "dataset" / "slow").exists() or not any(
+        (tmp_path / "dataset" / "slow").iterdir()
+    )
     assert store.clean_staging() == 1  # the dead writer's draft is swept away
 
 
@@ -116,5 +130,15 @@ def test_manifest_is_plain_json_with_required_fields(tmp_path: Path) -> None:
     store = Store(tmp_path)
     _publish(store, "toy")
     data = json.loads((tmp_path / "dataset" / "toy" / "v1" / MANIFEST).read_text())
-    for key in ("kind", "name", "version", "created", "didi_version", "config", "parents", "files", "metrics"):
+    for key in (
+        "kind",
+        "name",
+        "version",
+        "created",
+        "didi_version",
+        "config",
+        "parents",
+        "files",
+        "metrics",
+    ):
         assert key in data

@@ -35,7 +35,9 @@ def parse_set(items: Sequence[str]) -> dict[str, Any]:
         key, sep, raw = item.partition("=")
         key = key.strip()
         if not sep or not key:
-            raise UsageError(f"--set expects key=value, got '{item}'", hint="write it as --set key=value")
+            raise UsageError(
+                f"--set expects key=value, got '{item}'", hint="write it as --set key=value"
+            )
         try:
             value = tomllib.loads(f"v = {raw.strip()}")["v"]
         except tomllib.TOMLDecodeError:
@@ -56,7 +58,9 @@ def load_toml(path: Path) -> dict[str, Any]:
     try:
         return tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as exc:
-        raise UsageError(f"config file {path} is not valid TOML ({exc})", hint="fix the file") from None
+        raise UsageError(
+            f"config file {path} is not valid TOML ({exc})", hint="fix the file"
+        ) from None
 
 
 def merge(base: Mapping[str, Any], override: Mapping[str, Any]) -> dict[str, Any]:

@@ -106,7 +106,8 @@ class Artifact:
     def file(self, name: str) -> Path:
         if name not in self.manifest.files:
             raise StoreError(
-                f"{self.ref} has no file '{name}'", hint=f"it holds: {', '.join(self.manifest.files)}"
+                f"{self.ref} has no file '{name}'",
+                hint=f"it holds: {', '.join(self.manifest.files)}",
             )
         return self.path / name
 
@@ -119,7 +120,9 @@ class Artifact:
         for name, entry in self.manifest.files.items():
             path = self.path / name
             if not path.is_file():
-                raise StoreError(f"{self.ref} is damaged: '{name}' is missing", hint="fetch or train it again")
+                raise StoreError(
+                    f"{self.ref} is damaged: '{name}' is missing", hint="fetch or train it again"
+                )
             if sha256_file(path) != entry.sha256:
                 raise StoreError(
                     f"{self.ref} is damaged: '{name}' does not match its sha256",
@@ -165,7 +168,11 @@ class Store:
             return []
         found = []
         for child in base.iterdir():
-            if child.name.startswith("v") and child.name[1:].isdigit() and (child / MANIFEST).is_file():
+            if (
+                child.name.startswith("v")
+                and child.name[1:].isdigit()
+                and (child / MANIFEST).is_file()
+            ):
                 found.append(int(child.name[1:]))
         return sorted(found)
 
@@ -184,7 +191,11 @@ class Store:
         versions = self.versions(kind, name)
         if not versions:
             known = sorted({m.name for m in self.list(kind)})
-            hint = f"known {kind} artifacts: {', '.join(known)}" if known else f"none of kind '{kind}' yet"
+            hint = (
+                f"known {kind} artifacts: {', '.join(known)}"
+                if known
+                else f"none of kind '{kind}' yet"
+            )
             raise StoreError(f"no artifact {kind}/{name} in store {self.root}", hint=hint)
         version = int(match["version"]) if match["version"] else versions[-1]
         if version not in versions:
@@ -197,7 +208,11 @@ class Store:
     def list(self, kind: str | None = None) -> list[Manifest]:
         if not self.root.is_dir():
             return []
-        kinds = [kind] if kind else sorted(p.name for p in self.root.iterdir() if not p.name.startswith("."))
+        kinds = (
+            [kind]
+            if kind
+            else sorted(p.name for p in self.root.iterdir() if not p.name.startswith("."))
+        )
         out = []
         for k in kinds:
             base = self.root / k
@@ -214,6 +229,7 @@ class Store:
         """Yields a Draft; on normal exit publishes it as the next version, else discards it."""
         check_name(kind, "kind")
         check_name(name)
+        self.clean_staging()
         staging = self.root / ".staging" / f"{os.getpid()}-{kind}-{name}-{uuid.uuid4().hex[:8]}"
         staging.mkdir(parents=True)
         draft = Draft(kind=kind, name=name, dir=staging)
@@ -225,7 +241,9 @@ class Store:
 
     def _publish(self, draft: Draft) -> Artifact:
         files = {
-            p.relative_to(draft.dir).as_posix(): FileEntry(sha256=sha256_file(p), bytes=p.stat().st_size)
+            p.relative_to(draft.dir).as_posix(): FileEntry(
+                sha256=sha256_file(p), bytes=p.stat().st_size
+            )
             for p in sorted(draft.dir.rglob("*"))
             if p.is_file()
         }
@@ -276,10 +294,13 @@ def load_artifact(path: Path) -> Artifact:
     try:
         manifest = Manifest.model_validate_json(manifest_path.read_text())
     except FileNotFoundError:
-        raise StoreError(f"{path} is not an artifact (no {MANIFEST})", hint="check the path") from None
+        raise StoreError(
+            f"{path} is not an artifact (no {MANIFEST})", hint="check the path"
+        ) from None
     except ValueError as exc:
         raise StoreError(
-            f"{manifest_path} is damaged ({str(exc).splitlines()[0]})", hint="fetch or train it again"
+            f"{manifest_path} is damaged ({str(exc).splitlines()[0]})",
+            hint="fetch or train it again",
         ) from None
     return Artifact(path=path, manifest=manifest)
 

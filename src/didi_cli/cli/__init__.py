@@ -33,7 +33,9 @@ def _version(value: bool) -> None:
 
 @app.callback()
 def _root(
-    version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Show the version."),
+    version: bool = typer.Option(
+        False, "--version", callback=_version, is_eager=True, help="Show the version."
+    ),
 ) -> None:
     pass
 
@@ -58,12 +60,17 @@ def main() -> None:
     except Exception as exc:  # a bug: say so in one line unless debugging
         if debug:
             raise
-        _fail(f"internal error: {type(exc).__name__}: {exc} (rerun with --debug and report it)",
-              ExitCode.INTERNAL, json_mode="--json" in argv)
+        _fail(
+            f"internal error: {type(exc).__name__}: {exc} (rerun with --debug and report it)",
+            ExitCode.INTERNAL,
+            json_mode="--json" in argv,
+        )
 
 
 def _fail(line: str, code: ExitCode, *, json_mode: bool) -> None:
     stderr.print(f"[bold red]error:[/bold red] {escape(line)}", soft_wrap=True)
     if json_mode:
-        sys.stdout.write(json.dumps({"artifact": None, "error": {"code": int(code), "message": line}}) + "\n")
+        sys.stdout.write(
+            json.dumps({"artifact": None, "error": {"code": int(code), "message": line}}) + "\n"
+        )
     sys.exit(int(code))

@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Annotated
 
 import typer
-from rich.table import Table
+from rich.table import Column, Table
 
 from didi_cli.cli.common import JsonOpt, StoreOpt, emit_json, open_store, resolve, stdout
 from didi_cli.store import Manifest
@@ -14,7 +14,9 @@ _HEADLINE = ("episodes", "transitions", "obs_dim", "act_dim")
 
 
 def list_artifacts(
-    kind: Annotated[str | None, typer.Argument(help="Only this kind (dataset, prior, skills, ...).")] = None,
+    kind: Annotated[
+        str | None, typer.Argument(help="Only this kind (dataset, prior, skills, ...).")
+    ] = None,
     store: StoreOpt = None,
     json_: JsonOpt = False,
 ) -> None:
@@ -26,16 +28,20 @@ def list_artifacts(
     if not manifests:
         stdout.print("the store is empty" if kind is None else f"no {kind} artifacts")
         return
-    table = Table("reference", "created", "parents", "metrics")
+    table = Table(Column("reference", no_wrap=True), Column("created", no_wrap=True), "parents", "metrics")
     for m in manifests:
         metrics = ", ".join(f"{k}={_num(m.metrics[k])}" for k in _HEADLINE if k in m.metrics)
-        table.add_row(m.ref, m.created, ", ".join(p.ref for p in m.parents), metrics)
+        table.add_row(m.ref, m.created[:16].replace("T", " "), ", ".join(p.ref for p in m.parents), metrics)
     stdout.print(table)
 
 
 def show(
-    ref: Annotated[str, typer.Argument(help="kind/name[@vN], an artifact directory, or - for stdin.")],
-    verify: Annotated[bool, typer.Option("--verify", help="Check every file against its sha256.")] = False,
+    ref: Annotated[
+        str, typer.Argument(help="kind/name[@vN], an artifact directory, or - for stdin.")
+    ],
+    verify: Annotated[
+        bool, typer.Option("--verify", help="Check every file against its sha256.")
+    ] = False,
     store: StoreOpt = None,
     json_: JsonOpt = False,
 ) -> None:
@@ -45,11 +51,20 @@ def show(
         artifact.verify()
     m = artifact.manifest
     if json_:
-        emit_json({"artifact": m.ref, "path": str(artifact.path), "verified": verify,
-                   "metrics": m.metrics, "manifest": m.model_dump(mode="json")})
+        emit_json(
+            {
+                "artifact": m.ref,
+                "path": str(artifact.path),
+                "verified": verify,
+                "metrics": m.metrics,
+                "manifest": m.model_dump(mode="json"),
+            }
+        )
         return
     stdout.print(f"[bold]{m.ref}[/bold]  {artifact.path}")
-    stdout.print(f"created {m.created} by didi {m.didi_version}" + ("; files verified" if verify else ""))
+    stdout.print(
+        f"created {m.created} by didi {m.didi_version}" + ("; files verified" if verify else "")
+    )
     if m.info.get("description"):
         stdout.print(str(m.info["description"]))
     for p in m.parents:
@@ -65,13 +80,23 @@ def show(
         stdout.print(table)
     labels = m.info.get("eval_labels")
     if labels:
-        counts = ", ".join(f"{n}: {c}" for n, c in zip(labels["names"], labels["transitions_per_mode"], strict=True))
+        counts = ", ".join(
+            f"{n}: {c}"
+            for n, c in zip(labels["names"], labels["transitions_per_mode"], strict=True)
+        )
         stdout.print(f"evaluation-only labels ({labels['key']}): {counts}")
 
 
 def _summary(m: Manifest) -> dict[str, object]:
-    return {"ref": m.ref, "kind": m.kind, "name": m.name, "version": m.version, "created": m.created,
-            "parents": [p.ref for p in m.parents], "metrics": m.metrics}
+    return {
+        "ref": m.ref,
+        "kind": m.kind,
+        "name": m.name,
+        "version": m.version,
+        "created": m.created,
+        "parents": [p.ref for p in m.parents],
+        "metrics": m.metrics,
+    }
 
 
 def _num(value: float) -> str:

@@ -29,7 +29,8 @@ StoreOpt = Annotated[
     typer.Option("--store", help="Artifact store root [env: DIDI_STORE; default: ./artifacts]."),
 ]
 JsonOpt = Annotated[
-    bool, typer.Option("--json", help="Print exactly one JSON object on stdout (logs go to stderr).")
+    bool,
+    typer.Option("--json", help="Print exactly one JSON object on stdout (logs go to stderr)."),
 ]
 SeedOpt = Annotated[int | None, typer.Option("--seed", help="Random seed.")]
 ConfigOpt = Annotated[
@@ -52,19 +53,25 @@ def open_store(root: Path | None) -> Store:
 def read_piped_ref() -> str:
     """The ``"artifact"`` of the JSON object a previous ``--json`` command printed."""
     if sys.stdin.isatty():
-        raise UsageError("reference '-' reads standard input, but it is a terminal",
-                         hint="pipe in the output of a didi command run with --json")
+        raise UsageError(
+            "reference '-' reads standard input, but it is a terminal",
+            hint="pipe in the output of a didi command run with --json",
+        )
     text = sys.stdin.read().strip()
     try:
         obj = json.loads(text.splitlines()[-1] if text else "")
     except (json.JSONDecodeError, IndexError):
-        raise UsageError("standard input holds no JSON object",
-                         hint="pipe in the output of a didi command run with --json") from None
+        raise UsageError(
+            "standard input holds no JSON object",
+            hint="pipe in the output of a didi command run with --json",
+        ) from None
     ref = obj.get("artifact") if isinstance(obj, dict) else None
     if not ref:
         err = obj.get("error", {}).get("message") if isinstance(obj, dict) else None
         reason = f" (it failed: {err})" if err else ""
-        raise UsageError(f"the previous command produced no artifact{reason}", hint="fix that command first")
+        raise UsageError(
+            f"the previous command produced no artifact{reason}", hint="fix that command first"
+        )
     return str(ref)
 
 
@@ -78,7 +85,9 @@ def emit_json(obj: dict[str, Any]) -> None:
 
 
 @contextmanager
-def progress_bar(description: str, *, bytes_: bool = False) -> Iterator[Callable[[int, int | None], None]]:
+def progress_bar(
+    description: str, *, bytes_: bool = False
+) -> Iterator[Callable[[int, int | None], None]]:
     """Yields update(done, total). Draws on stderr only when stderr is a terminal."""
     if not stderr.is_terminal:
         yield lambda done, total: None

@@ -13,8 +13,20 @@ from didi_cli import __version__
 from didi_cli.cli.common import JsonOpt, StoreOpt, emit_json, stdout
 from didi_cli.store import Store, default_root
 
-_PACKAGES = ("torch", "numpy", "h5py", "pydantic", "typer", "rich", "gymnasium", "pymunk", "shapely",
-             "zarr", "numcodecs", "mujoco")
+_PACKAGES = (
+    "torch",
+    "numpy",
+    "h5py",
+    "pydantic",
+    "typer",
+    "rich",
+    "gymnasium",
+    "pymunk",
+    "shapely",
+    "zarr",
+    "numcodecs",
+    "mujoco",
+)
 
 
 def doctor(store: StoreOpt = None, json_: JsonOpt = False) -> None:

@@ -28,16 +28,24 @@ from didi_cli.store import Store, default_root
 
 
 def fetch_data(
-    name: Annotated[str | None, typer.Argument(help="Dataset name from datasets.toml (see --list).")] = None,
+    name: Annotated[
+        str | None, typer.Argument(help="Dataset name from datasets.toml (see --list).")
+    ] = None,
     from_: Annotated[
         Path | None,
-        typer.Option("--from", help="Import a local copy: D4RL HDF5, Minari directory, zarr dir or zip."),
+        typer.Option(
+            "--from", help="Import a local copy: D4RL HDF5, Minari directory, zarr dir or zip."
+        ),
     ] = None,
     fmt: Annotated[
         str | None, typer.Option("--format", help="d4rl | minari | zarr (detected when left out).")
     ] = None,
-    env: Annotated[str | None, typer.Option("--env", help="Simulator id the data belongs to.")] = None,
-    list_: Annotated[bool, typer.Option("--list", help="List the known datasets and exit.")] = False,
+    env: Annotated[
+        str | None, typer.Option("--env", help="Simulator id the data belongs to.")
+    ] = None,
+    list_: Annotated[
+        bool, typer.Option("--list", help="List the known datasets and exit.")
+    ] = False,
     force: Annotated[
         bool, typer.Option("--force", help="Publish a new version even if an identical one exists.")
     ] = False,
@@ -71,12 +79,14 @@ def fetch_data(
         )
     manifest = result.artifact.manifest
     if json_:
-        emit_json({
-            "artifact": manifest.ref,
-            "path": str(result.artifact.path),
-            "reused": result.reused,
-            "metrics": manifest.metrics,
-        })
+        emit_json(
+            {
+                "artifact": manifest.ref,
+                "path": str(result.artifact.path),
+                "reused": result.reused,
+                "metrics": manifest.metrics,
+            }
+        )
         return
     stdout.print(f"{manifest.ref}  {result.artifact.path}")
     m = manifest.metrics
@@ -90,15 +100,23 @@ def _list(store: Store, json_: bool) -> None:
     registry = load_registry()
     have = {m.name for m in store.list("dataset")}
     if json_:
-        emit_json({
-            "artifact": None,
-            "datasets": [
-                {**e.model_dump(exclude={"params"}), "in_store": e.name in have} for e in registry.values()
-            ],
-        })
+        emit_json(
+            {
+                "artifact": None,
+                "datasets": [
+                    {**e.model_dump(exclude={"params"}), "in_store": e.name in have}
+                    for e in registry.values()
+                ],
+            }
+        )
         return
-    table = Table(Column("name", no_wrap=True), Column("format", no_wrap=True),
-                  Column("env", no_wrap=True), "stored", "description")
+    table = Table(
+        Column("name", no_wrap=True),
+        Column("format", no_wrap=True),
+        Column("env", no_wrap=True),
+        "stored",
+        "description",
+    )
     for e in registry.values():
         table.add_row(e.name, e.format, e.env or "", "yes" if e.name in have else "", e.description)
     stdout.print(table)

@@ -11,8 +11,8 @@ from __future__ import annotations
 import http.client
 import json
 import os
-import socket
 import urllib.error
+import urllib.parse
 import urllib.request
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -74,7 +74,8 @@ def download(
     if expected and digest != expected:
         part.unlink()
         raise IntegrityError(
-            f"checksum mismatch for {url}: expected sha256 {expected[:16]}..., got {digest[:16]}...",
+            f"checksum mismatch for {url}: expected sha256 {expected[:16]}..., "
+            f"got {digest[:16]}...",
             hint="the damaged download was removed; run the command again, or import a "
             "verified copy with --from PATH",
         )
@@ -112,7 +113,7 @@ def _fetch_to_part(url: str, part: Path, *, from_hint: str, progress: Progress |
                     done += len(block)
                     if progress:
                         progress(done, total)
-        except (http.client.IncompleteRead, TimeoutError, socket.timeout, ConnectionError, OSError) as exc:
+        except (http.client.IncompleteRead, TimeoutError, ConnectionError, OSError) as exc:
             raise NetworkError(
                 f"download of {url} was cut after {done} bytes ({type(exc).__name__})",
                 hint="run the command again to resume, or " + from_hint,
@@ -125,4 +126,4 @@ def _fetch_to_part(url: str, part: Path, *, from_hint: str, progress: Progress |
 
 
 def _host(url: str) -> str:
-    return urllib.request.urlparse(url).netloc or url
+    return urllib.parse.urlparse(url).netloc or url

@@ -8,8 +8,10 @@ generated transition) live in a separate ``EvalLabels`` object and a separate HD
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -64,7 +66,10 @@ class Episodes:
         return int(self.episode_ends.shape[0])
 
     def episode_slices(self) -> list[slice]:
-        return [slice(int(s), int(e)) for s, e in zip(self.episode_starts, self.episode_ends, strict=True)]
+        return [
+            slice(int(s), int(e))
+            for s, e in zip(self.episode_starts, self.episode_ends, strict=True)
+        ]
 
 
 @dataclass(frozen=True)
@@ -76,10 +81,10 @@ class EvalLabels:
 
 
 def from_episode_list(
-    observations: list[npt.ArrayLike],
-    actions: list[npt.ArrayLike],
-    rewards: list[npt.ArrayLike] | None = None,
-    terminated: list[bool] | None = None,
+    observations: Sequence[npt.NDArray[Any]],
+    actions: Sequence[npt.NDArray[Any]],
+    rewards: Sequence[npt.NDArray[Any]] | None = None,
+    terminated: Sequence[bool] | None = None,
     *,
     source: str,
 ) -> Episodes:
@@ -88,11 +93,15 @@ def from_episode_list(
     The last row of episode i is marked terminal when terminated[i], else timeout.
     """
     if not observations:
-        raise DataError(f"{source} holds no episodes", hint="check that the file is the dataset you meant")
+        raise DataError(
+            f"{source} holds no episodes", hint="check that the file is the dataset you meant"
+        )
     lengths = [len(np.asarray(o)) for o in observations]
     for i, (n, a) in enumerate(zip(lengths, actions, strict=True)):
         if n == 0:
-            raise DataError(f"{source}: episode {i} is empty", hint="remove empty episodes from the source")
+            raise DataError(
+                f"{source}: episode {i} is empty", hint="remove empty episodes from the source"
+            )
         if len(np.asarray(a)) != n:
             raise DataError(
                 f"{source}: episode {i} has {n} observations but {len(np.asarray(a))} actions",
@@ -112,7 +121,9 @@ def from_episode_list(
         else np.zeros(sum(lengths), dtype=np.float32)
     )
     episodes = Episodes(
-        observations=_as_2d(np.concatenate([np.asarray(o, dtype=np.float32) for o in observations])),
+        observations=_as_2d(
+            np.concatenate([np.asarray(o, dtype=np.float32) for o in observations])
+        ),
         actions=_as_2d(np.concatenate([np.asarray(a, dtype=np.float32) for a in actions])),
         rewards=rew,
         terminals=terminals,
@@ -130,7 +141,9 @@ def validate(episodes: Episodes, *, source: str) -> None:
     """Raises DataError naming the first problem: shapes, lengths, NaN/inf, empty data."""
     n = episodes.observations.shape[0]
     if n == 0:
-        raise DataError(f"{source} holds no transitions", hint="check that the file is the dataset you meant")
+        raise DataError(
+            f"{source} holds no transitions", hint="check that the file is the dataset you meant"
+        )
     if episodes.observations.ndim != 2 or episodes.actions.ndim != 2:
         raise DataError(
             f"{source}: observations and actions must be 2-D (N, dim), got "
@@ -160,7 +173,9 @@ def validate(episodes: Episodes, *, source: str) -> None:
         )
 
 
-def write_episodes(path: Path, episodes: Episodes, labels: EvalLabels | None = None, **attrs: str) -> None:
+def write_episodes(
+    path: Path, episodes: Episodes, labels: EvalLabels | None = None, **attrs: str
+) -> None:
     """Writes the canonical HDF5 layout; labels go to the separate 'infos/' group."""
     import h5py
 
@@ -179,7 +194,9 @@ def open_h5(path: Path):  # type: ignore[no-untyped-def]
     import h5py
 
     if not path.exists():
-        raise DataError(f"file not found: {path}", hint="check the path, or fetch the dataset again")
+        raise DataError(
+            f"file not found: {path}", hint="check the path, or fetch the dataset again"
+        )
     try:
         return h5py.File(path, "r")
     except OSError as exc:

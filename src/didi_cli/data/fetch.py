@@ -18,7 +18,7 @@ from didi_cli.data.importers import FORMATS, Imported, import_path
 from didi_cli.data.registry import DatasetEntry, load_registry
 from didi_cli.data.stats import summarize
 from didi_cli.errors import IntegrityError, UsageError
-from didi_cli.store import Artifact, Parent, Store, check_name, sha256_file, sha256_tree
+from didi_cli.store import Artifact, Parent, Store, check_name, sha256_tree
 
 DATA_FILE = "data.h5"
 Log = Callable[[str], None]
@@ -26,6 +26,7 @@ Log = Callable[[str], None]
 
 class ImportConfig(cfg.Config):
     """Options of an import or download (``--set`` keys)."""
+
     format: str | None = None
     env: str | None = None
     member: str | None = None
@@ -77,22 +78,39 @@ def fetch(
         return _generate(store, entry, seed, config_file, sets, force, log, episode_progress)
     if seed is not None and (entry is None or entry.format != "generated"):
         log(f"note: --seed has no effect on '{name}' (it is not generated)")
-    preset = {"format": entry.format if entry else None, "env": entry.env if entry else None,
-              "member": entry.member if entry else None}
+    preset = {
+        "format": entry.format if entry else None,
+        "env": entry.env if entry else None,
+        "member": entry.member if entry else None,
+    }
     if entry is not None and entry.format == "generated":
         preset["format"] = None  # a local copy of generated data is in one of the file formats
-    conf = cfg.resolve(ImportConfig, preset=preset, config_file=config_file, sets=sets,
-                       overrides={"format": fmt, "env": env})
+    conf = cfg.resolve(
+        ImportConfig,
+        preset=preset,
+        config_file=config_file,
+        sets=sets,
+        overrides={"format": fmt, "env": env},
+    )
     if from_path is not None:
         parent, imported = _import_local(from_path, entry, conf)
     else:
         assert entry is not None and entry.url is not None
         hint = f"download {entry.url} elsewhere and run `didi fetch-data {name} --from PATH`"
         log(f"downloading {entry.url}")
-        got = download(entry.url, store.downloads, filename=entry.filename, sha256=entry.sha256,
-                       from_hint=hint, progress=download_progress)
+        got = download(
+            entry.url,
+            store.downloads,
+            filename=entry.filename,
+            sha256=entry.sha256,
+            from_hint=hint,
+            progress=download_progress,
+        )
         if got.recorded:
-            log(f"recorded sha256 {got.sha256} for {entry.url} (first download: later ones are checked against it)")
+            log(
+                f"recorded sha256 {got.sha256} for {entry.url} "
+                "(first download: later ones are checked against it)"
+            )
         parent = Parent(ref=entry.url, sha256=got.sha256, role="source")
         imported = import_path(got.path, conf.format, member=conf.member)
     config = {"source": parent.ref, **conf.model_dump()}
@@ -100,21 +118,36 @@ def fetch(
     if existing is not None:
         return Fetched(existing, reused=True)
     episodes = _with_rewards(imported, conf.env, log)
-    return _publish(store, artifact_name(name), episodes, None, config, [parent],
-                    {"description": entry.description if entry else f"imported from {parent.ref}",
-                     "env": conf.env, "notes": imported.notes}, log)
+    return _publish(
+        store,
+        artifact_name(name),
+        episodes,
+        None,
+        config,
+        [parent],
+        {
+            "description": entry.description if entry else f"imported from {parent.ref}",
+            "env": conf.env,
+            "notes": imported.notes,
+        },
+        log,
+    )
 
 
-def _import_local(path: Path, entry: DatasetEntry | None, conf: ImportConfig) -> tuple[Parent, Imported]:
+def _import_local(
+    path: Path, entry: DatasetEntry | None, conf: ImportConfig
+) -> tuple[Parent, Imported]:
     path = path.expanduser()
     imported = import_path(path, conf.format, member=conf.member)
-    digest = sha256_file(path) if path.is_file() else sha256_tree(path)
-    if entry is not None and entry.sha256 and path.is_file() and path.name == entry.filename:
-        if digest != entry.sha256:
-            raise IntegrityError(
-                f"checksum mismatch for {path}: expected sha256 {entry.sha256[:16]}..., got {digest[:16]}...",
-                hint="the local copy is damaged or a different file: get a good copy",
-            )
+    digest = sha256_tree(path)
+    # A single file in the upstream format is the upstream file: it must match its digest.
+    same_kind = path.is_file() and entry is not None and path.suffix == Path(entry.filename).suffix
+    if same_kind and entry is not None and entry.sha256 and digest != entry.sha256:
+        raise IntegrityError(
+            f"checksum mismatch for {path}: expected sha256 {entry.sha256[:16]}..., "
+            f"got {digest[:16]}...",
+            hint="the local copy is damaged or a different file: get a good copy",
+        )
     return Parent(ref=str(path.resolve()), sha256=digest, role="source"), imported
 
 
@@ -128,7 +161,7 @@ def _with_rewards(imported: Imported, env_id: str | None, log: Log) -> Episodes:
         imported.notes["rewards"] = "absent in the source; stored as zeros"
         log("note: the source has no rewards and no simulator to derive them; stored zeros")
         return episodes
-    from didi_cli.envs.push import coverage_of_poses, reward_from_coverage
+    from didi_cli.envs.shapes import coverage_of_poses, reward_from_coverage
 
     # The reward of transition t is scored on the state it leads to; the last step of an
     # episode has no recorded successor, so it is scored on its own state.
@@ -141,7 +174,9 @@ def _with_rewards(imported: Imported, env_id: str | None, log: Log) -> Episodes:
     terminals = np.zeros_like(episodes.terminals)
     terminals[ends] = success[ends]
     imported.notes["rewards"] = f"derived from {env_id} goal coverage of the next state"
-    return replace(episodes, rewards=rewards, terminals=terminals, timeouts=episodes.timeouts & ~terminals)
+    return replace(
+        episodes, rewards=rewards, terminals=terminals, timeouts=episodes.timeouts & ~terminals
+    )
 
 
 def _push_shape(env_id: str | None) -> str | None:
@@ -175,16 +210,25 @@ def _generate(
 
     assert entry.generator is not None
     model, generate = GENERATORS[entry.generator]
-    conf = cfg.resolve(model, preset=entry.params, config_file=config_file, sets=sets,
-                       overrides={"seed": seed})
+    conf = cfg.resolve(
+        model, preset=entry.params, config_file=config_file, sets=sets, overrides={"seed": seed}
+    )
     config = {"generator": entry.generator, **conf.model_dump()}
     existing = _reusable(store, artifact_name(entry.name), config, [], force, log)
     if existing is not None:
         return Fetched(existing, reused=True)
     log(f"generating {entry.name} ({config})")
     episodes, labels = generate(conf, progress)
-    return _publish(store, artifact_name(entry.name), episodes, labels, config, [],
-                    {"description": entry.description, "env": entry.env}, log)
+    return _publish(
+        store,
+        artifact_name(entry.name),
+        episodes,
+        labels,
+        config,
+        [],
+        {"description": entry.description, "env": entry.env},
+        log,
+    )
 
 
 def _reusable(
@@ -198,8 +242,10 @@ def _reusable(
     if m.config != config or m.parents != parents or m.didi_version != __version__:
         return None
     latest.verify()
-    log(f"{latest.ref} already holds this dataset (same source, config and didi version); "
-        "--force makes a new version")
+    log(
+        f"{latest.ref} already holds this dataset (same source, config and didi version); "
+        "--force makes a new version"
+    )
     return latest
 
 
@@ -221,6 +267,8 @@ def _publish(
         draft.metrics = metrics
         draft.info = {**info, **stats}
     assert draft.artifact is not None
-    log(f"published {draft.artifact.ref}: {int(metrics['episodes'])} episodes, "
-        f"{int(metrics['transitions'])} transitions")
+    log(
+        f"published {draft.artifact.ref}: {int(metrics['episodes'])} episodes, "
+        f"{int(metrics['transitions'])} transitions"
+    )
     return Fetched(draft.artifact, reused=False)

@@ -24,8 +24,8 @@ import numpy as np
 from didi_cli.data.episodes import (
     Episodes,
     first_line,
-    open_h5,
     from_episode_list,
+    open_h5,
     validate,
 )
 from didi_cli.errors import DataError, UsageError
@@ -95,14 +95,18 @@ def import_d4rl(path: Path) -> Imported:
                 f"{path} could not be read ({first_line(exc)})",
                 hint="the file is truncated or corrupt: download it again",
             ) from None
-    if obs.shape[0] > 0 and len(tout) == obs.shape[0] and len(term) == obs.shape[0]:
-        if not (term[-1] or tout[-1]):
-            tout = tout.copy()
-            tout[-1] = True  # D4RL files often stop mid-episode: close the trailing one
-            notes["trailing_episode"] = "the last episode was unterminated; closed as a timeout"
+    n = obs.shape[0]
+    if n == 0:
+        raise DataError(
+            f"{path} holds no transitions", hint="check that the file is the dataset you meant"
+        )
+    if len(tout) == n and len(term) == n and not (term[-1] or tout[-1]):
+        tout = tout.copy()
+        tout[-1] = True  # D4RL files often stop mid-episode: close the trailing one
+        notes["trailing_episode"] = "the last episode was unterminated; closed as a timeout"
     episodes = Episodes(
-        observations=obs.reshape(obs.shape[0], -1),
-        actions=act.reshape(act.shape[0], -1),
+        observations=obs.reshape(n, -1),
+        actions=act.reshape(act.shape[0], -1) if act.ndim > 1 else act.reshape(-1, 1),
         rewards=rew,
         terminals=term,
         timeouts=tout,
@@ -122,17 +126,23 @@ def _find_minari_file(path: Path) -> Path | None:
 def import_minari(path: Path) -> Imported:
     file = path if path.is_file() else _find_minari_file(path)
     if file is None:
-        raise DataError(f"{path} holds no Minari data (data/main_data.hdf5)", hint="check the --from path")
+        raise DataError(
+            f"{path} holds no Minari data (data/main_data.hdf5)", hint="check the --from path"
+        )
     observations, actions, rewards, terminated = [], [], [], []
     with open_h5(file) as f:
-        keys = sorted((k for k in f if k.startswith("episode_")), key=lambda k: int(k.split("_")[1]))
+        keys = sorted(
+            (k for k in f if k.startswith("episode_")), key=lambda k: int(k.split("_")[1])
+        )
         if not keys:
             raise DataError(f"{file} holds no episode_<i> groups", hint="is this a Minari dataset?")
         for key in keys:
             group = f[key]
             for needed in ("observations", "actions", "rewards", "terminations", "truncations"):
                 if needed not in group:
-                    raise DataError(f"{file}: {key} lacks '{needed}'", hint="the Minari file is incomplete")
+                    raise DataError(
+                        f"{file}: {key} lacks '{needed}'", hint="the Minari file is incomplete"
+                    )
             if not hasattr(group["observations"], "shape"):
                 raise DataError(
                     f"{file}: {key} has dictionary observations",
@@ -142,7 +152,9 @@ def import_minari(path: Path) -> Imported:
             act = np.asarray(group["actions"][()], dtype=np.float32)
             steps = act.shape[0]
             if steps == 0:
-                raise DataError(f"{file}: {key} is empty", hint="remove empty episodes from the source")
+                raise DataError(
+                    f"{file}: {key} is empty", hint="remove empty episodes from the source"
+                )
             if obs.shape[0] == steps + 1:
                 obs = obs[:-1]  # Minari stores the final observation too
             elif obs.shape[0] != steps:
@@ -154,8 +166,8 @@ def import_minari(path: Path) -> Imported:
             done = np.asarray(group["terminations"][()], dtype=bool).reshape(-1)
             if rew.shape[0] != steps or done.shape[0] != steps:
                 raise DataError(
-                    f"{file}: {key} has mismatched lengths (actions {steps}, rewards {rew.shape[0]}, "
-                    f"terminations {done.shape[0]})",
+                    f"{file}: {key} has mismatched lengths (actions {steps}, "
+                    f"rewards {rew.shape[0]}, terminations {done.shape[0]})",
                     hint="every per-step array needs one row per action",
                 )
             observations.append(obs)
@@ -183,22 +195,30 @@ def _zarr_dir(path: Path, member: str | None) -> Iterator[Path]:
         root = (path / member) if member and (path / member).is_dir() else path
         found = _find_zarr_root(root)
         if found is None:
-            raise DataError(f"{path} is not a Diffusion-Policy zarr store", hint="check the --from path")
+            raise DataError(
+                f"{path} is not a Diffusion-Policy zarr store", hint="check the --from path"
+            )
         yield found
         return
     if not zipfile.is_zipfile(path):
-        raise DataError(f"{path} is neither a zarr directory nor a zip archive", hint="check the --from path")
+        raise DataError(
+            f"{path} is neither a zarr directory nor a zip archive", hint="check the --from path"
+        )
     with tempfile.TemporaryDirectory(prefix="didi-zarr-") as tmp:
         try:
             with zipfile.ZipFile(path) as archive:
                 names = [n for n in archive.namelist() if "/img/" not in n]  # images are not needed
                 archive.extractall(tmp, members=names)
         except (zipfile.BadZipFile, OSError, EOFError) as exc:
-            raise DataError(f"{path} is a damaged zip archive ({exc})", hint="download it again") from None
+            raise DataError(
+                f"{path} is a damaged zip archive ({exc})", hint="download it again"
+            ) from None
         base = Path(tmp) / member if member and (Path(tmp) / member).is_dir() else Path(tmp)
         found = _find_zarr_root(base)
         if found is None:
-            raise DataError(f"{path} holds no Diffusion-Policy zarr store", hint="check the archive")
+            raise DataError(
+                f"{path} holds no Diffusion-Policy zarr store", hint="check the archive"
+            )
         yield found
 
 
@@ -207,14 +227,15 @@ def import_zarr(path: Path, *, member: str | None = None) -> Imported:
 
     with _zarr_dir(path, member) as root:
         try:
-            group = zarr.open_group(str(root), mode="r")
+            group: Any = zarr.open_group(str(root), mode="r")
             data = group["data"]
             obs_key = next((k for k in ("state", "obs", "observations") if k in data), None)
             act_key = next((k for k in ("action", "actions") if k in data), None)
             if obs_key is None or act_key is None:
                 raise DataError(
                     f"{root} lacks data/state (or data/obs) and data/action",
-                    hint="a Diffusion-Policy low-dim store holds data/state, data/action, meta/episode_ends",
+                    hint="a Diffusion-Policy low-dim store holds data/state, data/action "
+                    "and meta/episode_ends",
                 )
             obs = np.asarray(data[obs_key][:], dtype=np.float32)
             act = np.asarray(data[act_key][:], dtype=np.float32)
@@ -236,7 +257,7 @@ def import_zarr(path: Path, *, member: str | None = None) -> Imported:
         )
     if ends.size == 0 or np.any(np.diff(np.concatenate([[0], ends])) <= 0) or ends[-1] != n:
         raise DataError(
-            f"{root}: meta/episode_ends is not increasing up to {n} (empty or overlapping episodes)",
+            f"{root}: meta/episode_ends must increase up to {n} (empty or overlapping episodes)",
             hint="each episode needs at least one step and the last must end at the last row",
         )
     starts = np.concatenate([[0], ends[:-1]])
@@ -247,4 +268,6 @@ def import_zarr(path: Path, *, member: str | None = None) -> Imported:
         [rew[s] for s in slices] if rew is not None else None,
         source=str(root),
     )
-    return Imported(episodes=episodes, has_rewards=rew is not None, notes={"observation_key": obs_key})
+    return Imported(
+        episodes=episodes, has_rewards=rew is not None, notes={"observation_key": obs_key}
+    )

@@ -56,18 +56,23 @@ def load_registry() -> dict[str, DatasetEntry]:
     entries: dict[str, DatasetEntry] = {}
     for path in _registry_files():
         if not path.is_file():
-            raise DataError(f"dataset registry not found: {path}", hint="reinstall didi or fix DIDI_DATASETS")
+            raise DataError(
+                f"dataset registry not found: {path}", hint="reinstall didi or fix DIDI_DATASETS"
+            )
         try:
             raw = tomllib.loads(path.read_text())
         except tomllib.TOMLDecodeError as exc:
-            raise DataError(f"{path} is not valid TOML ({exc})", hint="fix the registry file") from None
+            raise DataError(
+                f"{path} is not valid TOML ({exc})", hint="fix the registry file"
+            ) from None
         for name, table in raw.items():
             try:
                 entries[name] = DatasetEntry.model_validate({"name": name, **table})
             except ValidationError as exc:
                 first = exc.errors()[0]
                 raise DataError(
-                    f"{path}: entry '{name}' is invalid ({first['msg']})", hint="fix the registry file"
+                    f"{path}: entry '{name}' is invalid ({first['msg']})",
+                    hint="fix the registry file",
                 ) from None
     return entries
 

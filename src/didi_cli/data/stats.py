@@ -19,7 +19,9 @@ def _per_dim(values: np.ndarray) -> dict[str, list[float]]:
     }
 
 
-def summarize(episodes: Episodes, labels: EvalLabels | None = None) -> tuple[dict[str, float], dict[str, Any]]:
+def summarize(
+    episodes: Episodes, labels: EvalLabels | None = None
+) -> tuple[dict[str, float], dict[str, Any]]:
     """Returns (metrics: flat numbers, info: per-dimension statistics and label counts)."""
     lengths = np.diff(np.concatenate([[0], episodes.episode_ends]))
     returns = np.add.reduceat(episodes.rewards.astype(np.float64), episodes.episode_starts)
@@ -40,7 +42,10 @@ def summarize(episodes: Episodes, labels: EvalLabels | None = None) -> tuple[dic
         "return_max": round(float(returns.max()), 6),
     }
     info: dict[str, Any] = {
-        "stats": {"observations": _per_dim(episodes.observations), "actions": _per_dim(episodes.actions)}
+        "stats": {
+            "observations": _per_dim(episodes.observations),
+            "actions": _per_dim(episodes.actions),
+        }
     }
     if labels is not None:
         counts = np.bincount(labels.mode, minlength=len(labels.names))

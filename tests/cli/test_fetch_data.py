@@ -1,0 +1,250 @@
+"""fetch-data from the command line: the happy paths and every bad input of the foundation."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from conftest import Result
+from didi_cli.data.episodes import read_episodes, read_eval_labels
+from didi_cli.errors import ExitCode
+from didi_cli.store import Store
+from helpers import (
+    SHARED_PUSHT,
+    Server,
+    episode_arrays,
+    store_files,
+    write_d4rl,
+    write_minari,
+    write_zarr,
+)
+
+Didi = Callable[..., Result]
+
+
+def assert_clean_failure(result: Result, code: ExitCode, needle: str) -> None:
+    assert result.code == code, result.stderr
+    lines = [ln for ln in result.stderr.splitlines() if ln.startswith("error:")]
+    assert len(lines) == 1 and needle in lines[0], result.stderr
+    assert "Traceback" not in result.stderr + result.stdout
+
+
+def test_help_and_version_from_a_real_process() -> None:
+    out = subprocess.run(
+        [sys.executable, "-m", "didi_cli", "--help"], capture_output=True, text=True
+    )
+    assert out.returncode == 0
+    for command in ("fetch-data", "list", "show", "doctor"):
+        assert command in out.stdout
+    version = subprocess.run(
+        [sys.executable, "-m", "didi_cli", "--version"], capture_output=True, text=True
+    )
+    assert version.stdout.startswith("didi ")
+
+
+def test_import_d4rl_json_and_show(didi: Didi, store: Path, tmp_path: Path) -> None:
+    arrays = episode_arrays([5, 7, 4])
+    path = write_d4rl(tmp_path / "toy.hdf5", arrays)
+    result = didi("fetch-data", "toy", "--from", str(path), "--json")
+    assert result.code == 0, result.stderr
+    obj = result.json()
+    assert obj["artifact"] == "dataset/toy@v1"
+    assert obj["metrics"]["episodes"] == 3 and obj["metrics"]["transitions"] == 16
+    artifact = Store(store).resolve("dataset/toy")
+    got = read_episodes(artifact.file("data.h5"))
+    np.testing.assert_array_equal(got.observations, arrays["observations"])
+    assert artifact.manifest.parents[0].ref == str(path.resolve())
+    shown = didi("show", "-", "--json", stdin=result.stdout)  # pipes chain through '-'
+    assert shown.json()["artifact"] == "dataset/toy@v1"
+    assert len(shown.json()["manifest"]["info"]["stats"]["observations"]["mean"]) == 3
+    again = didi("fetch-data", "toy", "--from", str(path), "--json")
+    assert again.json()["artifact"] == "dataset/toy@v1" and again.json()["reused"] is True
+    forced = didi("fetch-data", "toy", "--from", str(path), "--json", "--force")
+    assert forced.json()["artifact"] == "dataset/toy@v2"
+
+
+def test_import_minari_directory(didi: Didi, store: Path, tmp_path: Path) -> None:
+    arrays = episode_arrays([3, 3, 6])
+    root = write_minari(tmp_path / "mujoco" / "toy" / "expert-v0", arrays)
+    result = didi("fetch-data", "mujoco/toy/expert-v0", "--from", str(root), "--json")
+    assert result.json()["artifact"] == "dataset/mujoco-toy-expert-v0@v1"
+    got = read_episodes(Store(store).resolve("dataset/mujoco-toy-expert-v0").file("data.h5"))
+    assert got.episode_ends.tolist() == [3, 6, 12]
+
+
+@pytest.mark.skipif(not SHARED_PUSHT.exists(), reason="shared Push-T data not present")
+def test_pusht_human_from_shared_copy(didi: Didi, store: Path) -> None:
+    result = didi("fetch-data", "pusht-human", "--from", str(SHARED_PUSHT), "--json")
+    assert result.code == 0, result.stderr
+    metrics = result.json()["metrics"]
+    assert (metrics["episodes"], metrics["transitions"]) == (206, 25650)
+    artifact = Store(store).resolve("dataset/pusht-human")
+    episodes = read_episodes(artifact.file("data.h5"))
+    # rewards come from the simulator's goal coverage: in [0, 1] and not all zero
+    assert episodes.rewards.min() >= 0.0 and episodes.rewards.max() <= 1.0
+    assert episodes.rewards.mean() > 0.05
+    assert read_eval_labels(artifact.file("data.h5")) is None
+
+
+def test_list_registry(didi: Didi, store: Path) -> None:
+    result = didi("fetch-data", "--list", "--json")
+    names = {d["name"] for d in result.json()["datasets"]}
+    assert {"pusht-human", "push-t-mix", "push-f-mix", "push-7-mix"} <= names
+    for env in ("halfcheetah", "hopper", "walker2d"):
+        for kind in ("medium", "medium-replay", "medium-expert"):
+            assert f"{env}-{kind}-v2" in names
+
+
+# ---- bad input: one line, documented exit code, no traceback, store unchanged ------------
+def _truncated(tmp_path: Path) -> Path:
+    path = write_d4rl(tmp_path / "cut.hdf5", episode_arrays([50, 50]))
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+    return path
+
+
+def _corrupt(tmp_path: Path) -> Path:
+    path = tmp_path / "junk.hdf5"
+    path.write_bytes(np.random.default_rng(0).bytes(4096))
+    return path
+
+
+def _missing_key(tmp_path: Path) -> Path:
+    arrays = episode_arrays([4, 4])
+    del arrays["actions"]
+    return write_d4rl(tmp_path / "nokey.hdf5", arrays)
+
+
+def _nan(tmp_path: Path) -> Path:
+    arrays = episode_arrays([4, 4])
+    arrays["observations"][5, 1] = np.nan
+    return write_d4rl(tmp_path / "nan.hdf5", arrays)
+
+
+def _inf(tmp_path: Path) -> Path:
+    arrays = episode_arrays([4, 4])
+    arrays["rewards"][2] = np.inf
+    return write_d4rl(tmp_path / "inf.hdf5", arrays)
+
+
+def _mismatched(tmp_path: Path) -> Path:
+    arrays = episode_arrays([4, 4])
+    arrays["actions"] = arrays["actions"][:-1]
+    return write_d4rl(tmp_path / "short.hdf5", arrays)
+
+
+def _empty_d4rl(tmp_path: Path) -> Path:
+    arrays = {k: v[:0] for k, v in episode_arrays([4]).items()}
+    return write_d4rl(tmp_path / "empty.hdf5", arrays)
+
+
+def _empty_minari_episode(tmp_path: Path) -> Path:
+    root = write_minari(tmp_path / "m", episode_arrays([3, 3]))
+    with h5py.File(root / "data" / "main_data.hdf5", "a") as f:
+        g = f.create_group("episode_2")
+        g.create_dataset("observations", data=np.zeros((1, 3), np.float32))
+        for key in ("actions", "rewards", "terminations", "truncations"):
+            g.create_dataset(key, data=np.zeros((0,), np.float32))
+    return root
+
+
+def _empty_zarr_episode(tmp_path: Path) -> Path:
+    zeros = np.zeros((6, 5), np.float32)
+    return write_zarr(tmp_path / "e.zarr", zeros, zeros[:, :2], np.array([3, 3, 6]))
+
+
+BAD_FILES = {
+    "missing file": (lambda p: p / "does-not-exist.hdf5", "file not found"),
+    "truncated": (_truncated, "truncated or corrupt"),
+    "corrupt": (_corrupt, "truncated or corrupt"),
+    "missing key": (_missing_key, "lacks the key(s) actions"),
+    "nan": (_nan, "NaN or inf"),
+    "inf": (_inf, "NaN or inf"),
+    "mismatched lengths": (_mismatched, "rows but 'observations' has"),
+    "empty dataset": (_empty_d4rl, "no transitions"),
+    "empty minari episode": (_empty_minari_episode, "episode_2 is empty"),
+    "empty zarr episode": (_empty_zarr_episode, "empty or overlapping"),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD_FILES))
+def test_bad_files_fail_cleanly(case: str, didi: Didi, store: Path, tmp_path: Path) -> None:
+    make, needle = BAD_FILES[case]
+    didi("fetch-data", "good", "--from", str(write_d4rl(tmp_path / "g.hdf5", episode_arrays([3]))))
+    before = store_files(store)
+    result = didi("fetch-data", "bad", "--from", str(make(tmp_path)), "--json")
+    assert_clean_failure(result, ExitCode.DATA, needle)
+    assert result.json()["artifact"] is None  # --json still prints one object
+    assert store_files(store) == before
+
+
+def test_unknown_dataset_and_config_key(didi: Didi, store: Path, tmp_path: Path) -> None:
+    assert_clean_failure(
+        didi("fetch-data", "no-such-set"), ExitCode.USAGE, "unknown dataset 'no-such-set'"
+    )
+    path = write_d4rl(tmp_path / "ok.hdf5", episode_arrays([3]))
+    assert_clean_failure(
+        didi("fetch-data", "x", "--from", str(path), "--set", "bogus=1"),
+        ExitCode.USAGE,
+        "unknown config key 'bogus'",
+    )
+    assert_clean_failure(
+        didi("fetch-data", "push-t-mix", "--set", "episodez=3"), ExitCode.USAGE, "episodez"
+    )
+    assert store_files(store) == {}
+
+
+def test_checksum_mismatch_on_local_copy(
+    didi: Didi, store: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    registry = tmp_path / "extra.toml"
+    registry.write_text(
+        '[pinned]\ndescription = "x"\nformat = "d4rl"\n'
+        f'url = "http://127.0.0.1:9/pinned.hdf5"\nsha256 = "{"a" * 64}"\n'
+    )
+    monkeypatch.setenv("DIDI_DATASETS", str(registry))
+    path = write_d4rl(tmp_path / "pinned.hdf5", episode_arrays([3]))
+    assert_clean_failure(
+        didi("fetch-data", "pinned", "--from", str(path)), ExitCode.INTEGRITY, "checksum mismatch"
+    )
+    assert store_files(store) == {}
+
+
+def test_debug_shows_the_traceback(didi: Didi, store: Path) -> None:
+    with pytest.raises(Exception, match="unknown dataset"):
+        didi("fetch-data", "no-such-set", "--debug")
+
+
+def test_download_cut_resume_and_offline(
+    didi: Didi, store: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    arrays = episode_arrays([40, 60, 50])
+    payload = write_d4rl(tmp_path / "remote.hdf5", arrays).read_bytes()
+    server = Server(payload)
+    try:
+        registry = tmp_path / "extra.toml"
+        registry.write_text(
+            f'[remote]\ndescription = "x"\nformat = "d4rl"\nurl = "{server.url}"\nsha256 = ""\n'
+            '[offline]\ndescription = "x"\nformat = "d4rl"\nurl = "http://127.0.0.1:9/x.hdf5"\n'
+        )
+        monkeypatch.setenv("DIDI_DATASETS", str(registry))
+        server.cut_after = len(payload) // 3
+        cut = didi("fetch-data", "remote", "--json")
+        assert_clean_failure(cut, ExitCode.NETWORK, "run the command again to resume")
+        assert Store(store).list() == []
+        done = didi("fetch-data", "remote", "--json")
+        assert done.code == 0, done.stderr
+        assert server.ranges[-1] == f"bytes={len(payload) // 3}-"
+        assert "recorded sha256" in done.stderr
+        got = read_episodes(Store(store).resolve(done.json()["artifact"]).file("data.h5"))
+        np.testing.assert_array_equal(got.actions, arrays["actions"])
+        offline = didi("fetch-data", "offline")
+        assert_clean_failure(offline, ExitCode.NETWORK, "didi fetch-data offline --from PATH")
+    finally:
+        server.httpd.shutdown()
