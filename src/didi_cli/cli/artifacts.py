@@ -28,10 +28,14 @@ def list_artifacts(
     if not manifests:
         stdout.print("the store is empty" if kind is None else f"no {kind} artifacts")
         return
-    table = Table(Column("reference", no_wrap=True), Column("created", no_wrap=True), "parents", "metrics")
+    table = Table(
+        Column("reference", no_wrap=True), Column("created", no_wrap=True), "parents", "metrics"
+    )
     for m in manifests:
         metrics = ", ".join(f"{k}={_num(m.metrics[k])}" for k in _HEADLINE if k in m.metrics)
-        table.add_row(m.ref, m.created[:16].replace("T", " "), ", ".join(p.ref for p in m.parents), metrics)
+        table.add_row(
+            m.ref, m.created[:16].replace("T", " "), ", ".join(p.ref for p in m.parents), metrics
+        )
     stdout.print(table)
 
 

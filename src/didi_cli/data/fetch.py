@@ -113,7 +113,7 @@ def fetch(
             )
         parent = Parent(ref=entry.url, sha256=got.sha256, role="source")
         imported = import_path(got.path, conf.format, member=conf.member)
-    config = {"source": parent.ref, **conf.model_dump()}
+    config = {"source": parent.ref, **conf.model_dump(mode="json")}
     existing = _reusable(store, artifact_name(name), config, [parent], force, log)
     if existing is not None:
         return Fetched(existing, reused=True)
@@ -213,11 +213,11 @@ def _generate(
     conf = cfg.resolve(
         model, preset=entry.params, config_file=config_file, sets=sets, overrides={"seed": seed}
     )
-    config = {"generator": entry.generator, **conf.model_dump()}
+    config = {"generator": entry.generator, **conf.model_dump(mode="json")}
     existing = _reusable(store, artifact_name(entry.name), config, [], force, log)
     if existing is not None:
         return Fetched(existing, reused=True)
-    log(f"generating {entry.name} ({config})")
+    log(f"generating {entry.name} (seed {config.get('seed')}, {config.get('episodes')} episodes)")
     episodes, labels = generate(conf, progress)
     return _publish(
         store,

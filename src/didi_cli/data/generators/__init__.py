@@ -1,0 +1,19 @@
+"""Scripted data generators: name -> (config model, generate function).
+
+Each generate function takes (config, progress=None) and returns (Episodes, EvalLabels).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from pydantic import BaseModel
+
+from didi_cli.data.episodes import Episodes, EvalLabels
+from didi_cli.data.generators.push_mix import PushMixConfig, generate_push_mix
+
+__all__ = ["GENERATORS", "PushMixConfig", "generate_push_mix"]
+
+GENERATORS: dict[str, tuple[type[BaseModel], Callable[..., tuple[Episodes, EvalLabels]]]] = {
+    "push-mix": (PushMixConfig, generate_push_mix),
+}

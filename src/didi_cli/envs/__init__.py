@@ -1,0 +1,67 @@
+"""Environments. Importing this package registers the Push ids with Gymnasium:
+``didi/PushT-v0``, ``didi/PushF-v0`` and ``didi/Push7-v0`` (300-step episodes), and
+``didi/PushT-legacy-v0``: Push-T with the physics that recorded the human demonstrations
+(Diffusion Policy's simulator: frictionless block, its centre of gravity and moment), in
+which those demonstrations replay exactly.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+
+from didi_cli.envs.push import PushEnv
+from didi_cli.envs.shapes import (
+    GOAL_POSE,
+    SHAPES,
+    SUCCESS_COVERAGE,
+    block_polygon,
+    centre_of_mass,
+    coverage,
+    coverage_of_poses,
+    reward_from_coverage,
+    shape_area,
+)
+
+__all__ = [
+    "GOAL_POSE",
+    "LEGACY_PUSHT_ID",
+    "PUSH_ENV_IDS",
+    "SHAPES",
+    "SUCCESS_COVERAGE",
+    "PushEnv",
+    "block_polygon",
+    "centre_of_mass",
+    "coverage",
+    "coverage_of_poses",
+    "register_envs",
+    "reward_from_coverage",
+    "shape_area",
+]
+
+MAX_EPISODE_STEPS = 300
+PUSH_ENV_IDS: dict[str, str] = {
+    "T": "didi/PushT-v0",
+    "F": "didi/PushF-v0",
+    "7": "didi/Push7-v0",
+}
+LEGACY_PUSHT_ID = "didi/PushT-legacy-v0"
+
+
+def register_envs() -> None:
+    """Registers the Push ids; safe to call again (re-registering would only warn)."""
+    ids: list[tuple[str, dict[str, object]]] = [
+        (env_id, {"shape": shape}) for shape, env_id in PUSH_ENV_IDS.items()
+    ]
+    ids.append((LEGACY_PUSHT_ID, {"shape": "T", "legacy_physics": True}))
+    for env_id, kwargs in ids:
+        if env_id in gym.registry:
+            continue
+        gym.register(
+            id=env_id,
+            entry_point="didi_cli.envs.push:PushEnv",
+            max_episode_steps=MAX_EPISODE_STEPS,
+            kwargs=kwargs,
+        )
+
+
+register_envs()
