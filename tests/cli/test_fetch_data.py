@@ -248,3 +248,30 @@ def test_download_cut_resume_and_offline(
         assert_clean_failure(offline, ExitCode.NETWORK, "didi fetch-data offline --from PATH")
     finally:
         server.httpd.shutdown()
+
+
+def test_generated_dataset_is_reproducible_and_labels_stay_out_of_training(
+    didi: Didi, store: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    args = ("fetch-data", "push-f-mix", "--set", "episodes=8", "--seed", "3", "--json", "--force")
+    first, second = didi(*args), didi(*args)
+    other = didi("fetch-data", "push-f-mix", "--set", "episodes=8", "--seed", "4", "--json")
+    paths = [Store(store).resolve(r.json()["artifact"]).file("data.h5") for r in (first, second, other)]
+    with h5py.File(paths[0]) as a, h5py.File(paths[1]) as b, h5py.File(paths[2]) as c:
+        for key in ("observations", "actions", "rewards", "terminals", "timeouts", "infos/mode"):
+            assert a[key][()].tobytes() == b[key][()].tobytes(), key
+        assert a["observations"][()].tobytes() != c["observations"][()].tobytes()
+    assert first.json()["metrics"]["modes"] == 4
+    # Structural: the training reader never opens infos/, and Episodes has no field for it.
+    opened: list[str] = []
+    original = h5py.Group.__getitem__
+
+    def spy(self: h5py.Group, key: str) -> object:
+        opened.append(key)
+        return original(self, key)
+
+    monkeypatch.setattr(h5py.Group, "__getitem__", spy)
+    episodes = read_episodes(paths[0])
+    assert opened and not any("infos" in k for k in opened)
+    assert not hasattr(episodes, "mode") and not hasattr(episodes, "infos")
+    assert read_eval_labels(paths[0]) is not None  # evaluation can still read them

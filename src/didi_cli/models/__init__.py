@@ -1,0 +1,1 @@
+"""Networks and the models built from them: diffusion prior, skill policy, discriminator."""

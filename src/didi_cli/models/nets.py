@@ -1,0 +1,127 @@
+"""The shared network core: a temporal U-Net over segments, an MLP, embeddings.
+
+Segments cross these modules as (B, H, D): batch, horizon, features per step.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+
+class SinusoidalEmbedding(nn.Module):
+    """(B,) diffusion step -> (B, dim) sinusoidal features."""
+
+    def __init__(self, dim: int) -> None:
+        super().__init__()
+        self.dim = dim
+
+    def forward(self, n: torch.Tensor) -> torch.Tensor:
+        half = self.dim // 2
+        freqs = torch.exp(-math.log(10000.0) * torch.arange(half, device=n.device) / max(half - 1, 1))
+        args = n.float()[:, None] * freqs[None, :]
+        return torch.cat([args.sin(), args.cos()], dim=-1)
+
+
+def mlp(in_dim: int, hidden: int, out_dim: int, *, layers: int = 2) -> nn.Sequential:
+    """A Mish MLP with ``layers`` hidden layers."""
+    modules: list[nn.Module] = []
+    width = in_dim
+    for _ in range(layers):
+        modules += [nn.Linear(width, hidden), nn.Mish()]
+        width = hidden
+    modules.append(nn.Linear(width, out_dim))
+    return nn.Sequential(*modules)
+
+
+class _ConvBlock(nn.Sequential):
+    def __init__(self, cin: int, cout: int, kernel: int) -> None:
+        super().__init__(
+            nn.Conv1d(cin, cout, kernel, padding=kernel // 2),
+            nn.GroupNorm(_groups(cout), cout),
+            nn.Mish(),
+        )
+
+
+def _groups(channels: int) -> int:
+    return math.gcd(8, channels)
+
+
+class _ResBlock(nn.Module):
+    """Two conv blocks with the conditioning embedding added in between."""
+
+    def __init__(self, cin: int, cout: int, cond_dim: int, kernel: int) -> None:
+        super().__init__()
+        self.first = _ConvBlock(cin, cout, kernel)
+        self.second = _ConvBlock(cout, cout, kernel)
+        self.cond = nn.Sequential(nn.Mish(), nn.Linear(cond_dim, cout))
+        self.skip: nn.Module = nn.Conv1d(cin, cout, 1) if cin != cout else nn.Identity()
+
+    def forward(self, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+        h = self.first(x) + self.cond(cond)[:, :, None]
+        return self.second(h) + self.skip(x)
+
+
+class TemporalUNet(nn.Module):
+    """A 1-D U-Net over the horizon, conditioned on one embedding vector per sample.
+
+    x: (B, H, in_dim), cond: (B, cond_dim) -> (B, H, out_dim). H must be divisible by
+    2 ** (len(dim_mults) - 1).
+    """
+
+    def __init__(
+        self,
+        *,
+        in_dim: int,
+        out_dim: int,
+        cond_dim: int,
+        horizon: int,
+        channels: int = 32,
+        dim_mults: tuple[int, ...] = (1, 2, 4),
+        kernel: int = 5,
+    ) -> None:
+        super().__init__()
+        factor = 2 ** (len(dim_mults) - 1)
+        if horizon % factor:
+            raise ValueError(f"horizon {horizon} must be divisible by {factor} for dim_mults {dim_mults}")
+        widths = [in_dim, *(channels * m for m in dim_mults)]
+        pairs = list(zip(widths[:-1], widths[1:], strict=True))
+        self.down = nn.ModuleList()
+        for i, (cin, cout) in enumerate(pairs):
+            last = i == len(pairs) - 1
+            self.down.append(
+                nn.ModuleList([
+                    _ResBlock(cin, cout, cond_dim, kernel),
+                    _ResBlock(cout, cout, cond_dim, kernel),
+                    nn.Conv1d(cout, cout, 3, stride=2, padding=1) if not last else nn.Identity(),
+                ])
+            )
+        mid = widths[-1]
+        self.mid = nn.ModuleList([_ResBlock(mid, mid, cond_dim, kernel), _ResBlock(mid, mid, cond_dim, kernel)])
+        self.up = nn.ModuleList()
+        for cin, cout in reversed(pairs[1:]):
+            self.up.append(
+                nn.ModuleList([
+                    _ResBlock(cout * 2, cin, cond_dim, kernel),
+                    _ResBlock(cin, cin, cond_dim, kernel),
+                    nn.ConvTranspose1d(cin, cin, 4, stride=2, padding=1),
+                ])
+            )
+        self.final = nn.Sequential(_ConvBlock(widths[1], widths[1], kernel), nn.Conv1d(widths[1], out_dim, 1))
+
+    def forward(self, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+        h = x.transpose(1, 2)
+        skips = []  # the finest level's skip goes unused, as in Diffuser's U-Net
+        for block in self.down:
+            first, second, down = block  # type: ignore[misc]
+            h = second(first(h, cond), cond)
+            skips.append(h)
+            h = down(h)
+        for block in self.mid:
+            h = block(h, cond)
+        for block in self.up:
+            first, second, up = block  # type: ignore[misc]
+            h = up(second(first(torch.cat([h, skips.pop()], dim=1), cond), cond))
+        return self.final(h).transpose(1, 2)  # type: ignore[no-any-return]
