@@ -10,9 +10,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from didi_cli.cli import main
 from helpers import episode_arrays, write_d4rl
+
+# Test models are tiny: extra threads only add contention.
+torch.set_num_threads(1)
 
 
 @dataclass

@@ -256,7 +256,9 @@ def test_generated_dataset_is_reproducible_and_labels_stay_out_of_training(
     args = ("fetch-data", "push-f-mix", "--set", "episodes=8", "--seed", "3", "--json", "--force")
     first, second = didi(*args), didi(*args)
     other = didi("fetch-data", "push-f-mix", "--set", "episodes=8", "--seed", "4", "--json")
-    paths = [Store(store).resolve(r.json()["artifact"]).file("data.h5") for r in (first, second, other)]
+    paths = [
+        Store(store).resolve(r.json()["artifact"]).file("data.h5") for r in (first, second, other)
+    ]
     with h5py.File(paths[0]) as a, h5py.File(paths[1]) as b, h5py.File(paths[2]) as c:
         for key in ("observations", "actions", "rewards", "terminals", "timeouts", "infos/mode"):
             assert a[key][()].tobytes() == b[key][()].tobytes(), key

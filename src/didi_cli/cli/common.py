@@ -40,6 +40,20 @@ SetOpt = Annotated[
     list[str] | None, typer.Option("--set", help="Override a config value: key=value (repeatable).")
 ]
 
+StepsOpt = Annotated[
+    int | None, typer.Option("--steps", help="Training steps (total, also on --resume).")
+]
+DeviceOpt = Annotated[str, typer.Option("--device", help="cpu | cuda | auto.")]
+ResumeOpt = Annotated[
+    bool, typer.Option("--resume", help="Continue the interrupted run of this name.")
+]
+FreshOpt = Annotated[
+    bool, typer.Option("--fresh", help="Discard an interrupted run and start over.")
+]
+NameOpt = Annotated[
+    str | None, typer.Option("--name", help="Artifact name (default: the input's name).")
+]
+
 stderr = Console(stderr=True, highlight=False)
 stdout = Console(highlight=False)
 
@@ -82,6 +96,30 @@ def resolve(store: Store, ref: str) -> Artifact:
 def emit_json(obj: dict[str, Any]) -> None:
     sys.stdout.write(json.dumps(obj, sort_keys=True) + "\n")
     sys.stdout.flush()
+
+
+@contextmanager
+def training_bar(description: str) -> Iterator[Callable[[int, int, dict[str, float]], None]]:
+    """Yields update(step, total, metrics): a bar with the latest losses and ETA on a terminal."""
+    if not stderr.is_terminal:
+        yield lambda step, total, metrics: None
+        return
+    columns = [
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeRemainingColumn(),
+        TextColumn("{task.fields[losses]}"),
+    ]
+    with Progress(*columns, console=stderr, transient=True) as bar:
+        task = bar.add_task(description, total=None, losses="")
+
+        def update(step: int, total: int, metrics: dict[str, float]) -> None:
+            if step % 5 == 0 or step == total:
+                losses = " ".join(f"{k.split('/')[-1]}={v:.4g}" for k, v in metrics.items())
+                bar.update(task, completed=step, total=total, losses=losses)
+
+        yield update
 
 
 @contextmanager

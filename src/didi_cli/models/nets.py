@@ -5,7 +5,9 @@ Segments cross these modules as (B, H, D): batch, horizon, features per step.
 
 from __future__ import annotations
 
+import itertools
 import math
+from typing import cast
 
 import torch
 from torch import nn
@@ -20,7 +22,9 @@ class SinusoidalEmbedding(nn.Module):
 
     def forward(self, n: torch.Tensor) -> torch.Tensor:
         half = self.dim // 2
-        freqs = torch.exp(-math.log(10000.0) * torch.arange(half, device=n.device) / max(half - 1, 1))
+        freqs = torch.exp(
+            -math.log(10000.0) * torch.arange(half, device=n.device) / max(half - 1, 1)
+        )
         args = n.float()[:, None] * freqs[None, :]
         return torch.cat([args.sin(), args.cos()], dim=-1)
 
@@ -85,43 +89,54 @@ class TemporalUNet(nn.Module):
         super().__init__()
         factor = 2 ** (len(dim_mults) - 1)
         if horizon % factor:
-            raise ValueError(f"horizon {horizon} must be divisible by {factor} for dim_mults {dim_mults}")
+            raise ValueError(
+                f"horizon {horizon} must be divisible by {factor} for dim_mults {dim_mults}"
+            )
         widths = [in_dim, *(channels * m for m in dim_mults)]
-        pairs = list(zip(widths[:-1], widths[1:], strict=True))
+        pairs = list(itertools.pairwise(widths))
         self.down = nn.ModuleList()
         for i, (cin, cout) in enumerate(pairs):
             last = i == len(pairs) - 1
             self.down.append(
-                nn.ModuleList([
-                    _ResBlock(cin, cout, cond_dim, kernel),
-                    _ResBlock(cout, cout, cond_dim, kernel),
-                    nn.Conv1d(cout, cout, 3, stride=2, padding=1) if not last else nn.Identity(),
-                ])
+                nn.ModuleList(
+                    [
+                        _ResBlock(cin, cout, cond_dim, kernel),
+                        _ResBlock(cout, cout, cond_dim, kernel),
+                        nn.Conv1d(cout, cout, 3, stride=2, padding=1)
+                        if not last
+                        else nn.Identity(),
+                    ]
+                )
             )
         mid = widths[-1]
-        self.mid = nn.ModuleList([_ResBlock(mid, mid, cond_dim, kernel), _ResBlock(mid, mid, cond_dim, kernel)])
+        self.mid = nn.ModuleList(
+            [_ResBlock(mid, mid, cond_dim, kernel), _ResBlock(mid, mid, cond_dim, kernel)]
+        )
         self.up = nn.ModuleList()
         for cin, cout in reversed(pairs[1:]):
             self.up.append(
-                nn.ModuleList([
-                    _ResBlock(cout * 2, cin, cond_dim, kernel),
-                    _ResBlock(cin, cin, cond_dim, kernel),
-                    nn.ConvTranspose1d(cin, cin, 4, stride=2, padding=1),
-                ])
+                nn.ModuleList(
+                    [
+                        _ResBlock(cout * 2, cin, cond_dim, kernel),
+                        _ResBlock(cin, cin, cond_dim, kernel),
+                        nn.ConvTranspose1d(cin, cin, 4, stride=2, padding=1),
+                    ]
+                )
             )
-        self.final = nn.Sequential(_ConvBlock(widths[1], widths[1], kernel), nn.Conv1d(widths[1], out_dim, 1))
+        self.final = nn.Sequential(
+            _ConvBlock(widths[1], widths[1], kernel), nn.Conv1d(widths[1], out_dim, 1)
+        )
 
     def forward(self, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
         h = x.transpose(1, 2)
         skips = []  # the finest level's skip goes unused, as in Diffuser's U-Net
-        for block in self.down:
-            first, second, down = block  # type: ignore[misc]
-            h = second(first(h, cond), cond)
+        # each level is [residual block, residual block, resampling]
+        for level in cast(list[nn.ModuleList], self.down):
+            h = level[1](level[0](h, cond), cond)
             skips.append(h)
-            h = down(h)
+            h = level[2](h)
         for block in self.mid:
             h = block(h, cond)
-        for block in self.up:
-            first, second, up = block  # type: ignore[misc]
-            h = up(second(first(torch.cat([h, skips.pop()], dim=1), cond), cond))
-        return self.final(h).transpose(1, 2)  # type: ignore[no-any-return]
+        for level in cast(list[nn.ModuleList], self.up):
+            h = level[2](level[1](level[0](torch.cat([h, skips.pop()], dim=1), cond), cond))
+        return self.final(h).transpose(1, 2)

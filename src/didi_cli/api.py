@@ -1,0 +1,96 @@
+"""The Python API: load a skill library and act with it in raw units."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+import torch
+
+from didi_cli.errors import UsageError
+from didi_cli.store import Artifact, Store
+
+Array = npt.NDArray[np.float32]
+
+
+class Skills:
+    """A trained skill library: ``act`` and ``plan`` take and give raw units.
+
+    ``skill`` is an index in [0, K) or a skill vector of length K (one-hot for a learned
+    skill; convex combinations interpolate between skills).
+    """
+
+    def __init__(self, artifact: Artifact, device: str = "cpu") -> None:
+        from didi_cli.train.didi import load_policy
+
+        self.artifact = artifact
+        self.device = torch.device(device)
+        self.policy = load_policy(artifact).to(self.device)
+        c = artifact.manifest.config
+        self.obs_dim, self.act_dim, self.horizon = (
+            int(c["obs_dim"]),
+            int(c["act_dim"]),
+            int(c["horizon"]),
+        )
+        env = artifact.manifest.info.get("env")
+        self.env_id: str | None = str(env) if env else None
+
+    @property
+    def num_skills(self) -> int:
+        return self.policy.num_skills
+
+    def skill_vectors(self, skill: int | npt.ArrayLike, batch: int) -> torch.Tensor:
+        if isinstance(skill, int | np.integer):
+            if not 0 <= int(skill) < self.num_skills:
+                raise UsageError(
+                    f"skill {skill} is out of range", hint=f"use 0..{self.num_skills - 1}"
+                )
+            z = torch.zeros(self.num_skills)
+            z[int(skill)] = 1.0
+        else:
+            z = torch.as_tensor(np.asarray(skill, dtype=np.float32))
+            if z.shape[-1] != self.num_skills:
+                raise UsageError(
+                    f"a skill vector needs {self.num_skills} entries, got {z.shape[-1]}",
+                    hint="pass an index or a vector of length K",
+                )
+        z = z.reshape(-1, self.num_skills).to(self.device)
+        return z.expand(batch, -1) if z.shape[0] == 1 else z
+
+    @torch.no_grad()
+    def plan_batch(self, obs: npt.ArrayLike, skill: int | npt.ArrayLike) -> Array:
+        """(B, obs_dim) raw states -> (B, H, obs_dim + act_dim) raw segments."""
+        o = torch.as_tensor(np.asarray(obs, dtype=np.float32), device=self.device)
+        if o.ndim != 2 or o.shape[1] != self.obs_dim:
+            raise UsageError(
+                f"observations must be (B, {self.obs_dim}), got {tuple(o.shape)}",
+                hint="pass raw environment observations",
+            )
+        z = self.skill_vectors(skill, o.shape[0])
+        segment = self.policy(self.policy.normalize_state(o), z)
+        return self.policy.normalizer.unnormalize(segment).cpu().numpy()
+
+    def plan(self, obs: npt.ArrayLike, skill: int | npt.ArrayLike = 0) -> Array:
+        """(obs_dim,) -> (H, obs_dim + act_dim); (B, obs_dim) -> (B, H, obs_dim + act_dim)."""
+        o = np.asarray(obs, dtype=np.float32)
+        out = self.plan_batch(o.reshape(-1, o.shape[-1]), skill)
+        return out[0] if o.ndim == 1 else out
+
+    def act(self, obs: npt.ArrayLike, skill: int | npt.ArrayLike = 0) -> Array:
+        """The first action of the plan: (act_dim,) or (B, act_dim), raw units."""
+        o = np.asarray(obs, dtype=np.float32)
+        segment = self.plan_batch(o.reshape(-1, o.shape[-1]), skill)
+        actions = segment[:, 0, self.obs_dim :]
+        return actions[0] if o.ndim == 1 else actions
+
+
+def load_skills(ref: str, store: str | Path | None = None, device: str = "cpu") -> Skills:
+    """Loads ``skills/name[@vN]`` (or an artifact directory path) from the store."""
+    artifact = Store(store).resolve(ref)
+    if artifact.manifest.kind != "skills":
+        raise UsageError(
+            f"{artifact.ref} is a {artifact.manifest.kind}, not a skills artifact",
+            hint="pass skills/NAME",
+        )
+    return Skills(artifact, device=device)

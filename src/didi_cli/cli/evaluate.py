@@ -1,0 +1,130 @@
+"""``didi evaluate``."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.table import Table
+
+from didi_cli import config as cfg
+from didi_cli.cli.common import (
+    ConfigOpt,
+    JsonOpt,
+    SeedOpt,
+    SetOpt,
+    StoreOpt,
+    emit_json,
+    open_store,
+    resolve,
+    stdout,
+)
+
+
+def evaluate(
+    skills: Annotated[str, typer.Argument(help="Skills reference (or - for stdin).")],
+    metric: Annotated[
+        list[str] | None, typer.Option("--metric", help="Only these metrics (repeatable).")
+    ] = None,
+    starts: Annotated[
+        str | None, typer.Option("--starts", help="initial | any: where start states come from.")
+    ] = None,
+    samples: Annotated[int | None, typer.Option("--samples", help="Start states M.")] = None,
+    episodes: Annotated[
+        int | None, typer.Option("--episodes", help="Closed-loop episodes per skill.")
+    ] = None,
+    rollouts: Annotated[
+        bool, typer.Option("--rollouts", help="Record the rollouts in the export.")
+    ] = False,
+    export: Annotated[
+        Path | None, typer.Option("--export", help="Write generated behaviour to FILE.h5.")
+    ] = None,
+    seed: SeedOpt = None,
+    config: ConfigOpt = None,
+    set_: SetOpt = None,
+    store: StoreOpt = None,
+    json_: JsonOpt = False,
+) -> None:
+    """Measure skills: diversity, discriminability, in-distribution score, rollouts; draw them."""
+    from didi_cli.eval.evaluate import EvalConfig, parents_of
+    from didi_cli.eval.evaluate import evaluate as run
+    from didi_cli.eval.evaluate import export as write_export
+    from didi_cli.report.figures import skills_figure
+
+    st = open_store(store)
+    artifact = resolve(st, skills)
+    conf = cfg.resolve(
+        EvalConfig,
+        config_file=config,
+        sets=tuple(set_ or ()),
+        overrides={"starts": starts, "samples": samples, "episodes": episodes, "seed": seed},
+    )
+    if rollouts and conf.episodes == 0:
+        conf = conf.model_copy(update={"episodes": 4})
+    result = run(st, artifact, conf, set(metric) if metric else None)
+    if export is not None:
+        write_export(
+            export,
+            result,
+            artifact.ref,
+            result.notes["dataset"],
+            int(artifact.manifest.config["obs_dim"]),
+        )
+    with st.draft("evaluation", artifact.manifest.name) as draft:
+        labels = [_label(p) for p in result.per_skill]
+        skills_figure(
+            draft.dir / "skills.png",
+            result.segments,
+            env_id=result.notes.get("env") or artifact.manifest.info.get("env"),
+            rollouts=result.rollouts or None,
+            labels=labels,
+            title=f"{artifact.ref}: "
+            + ("closed-loop rollouts" if result.rollouts else "generated segments"),
+        )
+        report = {"metrics": result.metrics, "per_skill": result.per_skill, "notes": result.notes}
+        (draft.dir / "report.json").write_text(json.dumps(report, indent=2, sort_keys=True) + "\n")
+        draft.config = {
+            **conf.model_dump(mode="json"),
+            "skills": artifact.ref,
+            "metric": sorted(metric or []),
+        }
+        draft.parents = parents_of(artifact)
+        draft.metrics = result.metrics
+        draft.info = {"per_skill": result.per_skill, **result.notes}
+    assert draft.artifact is not None
+    figure = draft.artifact.path / "skills.png"
+    if json_:
+        emit_json(
+            {
+                "artifact": draft.artifact.ref,
+                "skills": artifact.ref,
+                "metrics": result.metrics,
+                "per_skill": result.per_skill,
+                "figure": str(figure),
+                "export": str(export) if export else None,
+                "notes": result.notes,
+            }
+        )
+        return
+    table = Table("metric", "value", title=f"{artifact.ref}  ({result.notes['feature_space']})")
+    for k, v in result.metrics.items():
+        table.add_row(k, f"{v:.4g}")
+    stdout.print(table)
+    skill_table = Table(*result.per_skill[0].keys())
+    for p in result.per_skill:
+        skill_table.add_row(*(str(v) for v in p.values()))
+    stdout.print(skill_table)
+    stdout.print(f"figure: {figure}\nreport: {draft.artifact.ref}")
+
+
+def _label(info: dict[str, object]) -> str:
+    parts = [f"skill {info['skill']}"]
+    if "rollout_mode" in info:
+        parts.append(f"{info['rollout_mode']}")
+    elif "mode" in info:
+        parts.append(f"{info['mode']}")
+    if "success" in info:
+        parts.append(f"success {info['success']}")
+    return " | ".join(parts)

@@ -1,0 +1,113 @@
+"""``didi train-prior`` and ``didi train-skills``."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+import typer
+
+from didi_cli import config as cfg
+from didi_cli.cli.common import (
+    ConfigOpt,
+    DeviceOpt,
+    FreshOpt,
+    JsonOpt,
+    NameOpt,
+    ResumeOpt,
+    SeedOpt,
+    SetOpt,
+    StepsOpt,
+    StoreOpt,
+    emit_json,
+    open_store,
+    resolve,
+    stdout,
+    training_bar,
+)
+from didi_cli.store import Artifact
+
+
+def _report(artifact: Artifact, json_: bool) -> None:
+    if json_:
+        emit_json(
+            {
+                "artifact": artifact.ref,
+                "path": str(artifact.path),
+                "metrics": artifact.manifest.metrics,
+            }
+        )
+        return
+    metrics = ", ".join(f"{k}={v:.4g}" for k, v in artifact.manifest.metrics.items())
+    stdout.print(f"{artifact.ref}  {artifact.path}\n{metrics}")
+
+
+def train_prior(
+    dataset: Annotated[str, typer.Option("--dataset", help="Dataset reference (or - for stdin).")],
+    name: NameOpt = None,
+    steps: StepsOpt = None,
+    seed: SeedOpt = None,
+    device: DeviceOpt = "auto",
+    config: ConfigOpt = None,
+    set_: SetOpt = None,
+    resume: ResumeOpt = False,
+    fresh: FreshOpt = False,
+    store: StoreOpt = None,
+    json_: JsonOpt = False,
+) -> None:
+    """Train the diffusion prior on dataset segments (publishes prior/NAME)."""
+    from didi_cli.models.diffusion import PriorConfig
+    from didi_cli.train.prior import train_prior as run
+
+    st = open_store(store)
+    data = resolve(st, dataset)
+    conf = cfg.resolve(
+        PriorConfig,
+        config_file=config,
+        sets=tuple(set_ or ()),
+        overrides={"steps": steps, "seed": seed},
+    )
+    with training_bar("train-prior") as bar:
+        artifact = run(
+            st, data, conf, name=name, device=device, resume=resume, fresh=fresh, progress=bar
+        )
+    _report(artifact, json_)
+
+
+def train_skills(
+    prior: Annotated[str, typer.Option("--prior", help="Prior reference (or - for stdin).")],
+    skills: Annotated[int | None, typer.Option("--skills", help="Number of skills K.")] = None,
+    name: NameOpt = None,
+    steps: StepsOpt = None,
+    seed: SeedOpt = None,
+    device: DeviceOpt = "auto",
+    config: ConfigOpt = None,
+    set_: SetOpt = None,
+    resume: ResumeOpt = False,
+    fresh: FreshOpt = False,
+    store: StoreOpt = None,
+    json_: JsonOpt = False,
+) -> None:
+    """Train K diverse skills against a frozen prior (publishes skills/NAME)."""
+    from didi_cli.train.didi import SkillConfig
+    from didi_cli.train.didi import train_skills as run
+
+    st = open_store(store)
+    prior_artifact = resolve(st, prior)
+    conf = cfg.resolve(
+        SkillConfig,
+        config_file=config,
+        sets=tuple(set_ or ()),
+        overrides={"steps": steps, "seed": seed, "skills": skills},
+    )
+    with training_bar("train-skills") as bar:
+        artifact = run(
+            st,
+            prior_artifact,
+            conf,
+            name=name,
+            device=device,
+            resume=resume,
+            fresh=fresh,
+            progress=bar,
+        )
+    _report(artifact, json_)

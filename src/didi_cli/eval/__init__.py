@@ -1,0 +1,1 @@
+"""Evaluation: offline metrics on generated segments, closed-loop rollouts, exports."""

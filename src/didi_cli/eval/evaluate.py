@@ -1,0 +1,322 @@
+"""``didi evaluate``: what the skills do, measured against the data they came from."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import numpy.typing as npt
+from pydantic import Field
+
+from didi_cli.api import Skills
+from didi_cli.config import Config
+from didi_cli.data.episodes import read_eval_labels
+from didi_cli.data.windows import make_segments
+from didi_cli.errors import UsageError
+from didi_cli.eval import metrics as M
+from didi_cli.eval.rollout import Rollouts, can_simulate, rollout
+from didi_cli.store import Artifact, Parent, Store
+from didi_cli.train.prior import DatasetView, open_dataset
+
+METRICS = ("diversity", "multimodality", "discriminability", "in_distribution", "modes", "rollouts")
+
+
+class EvalConfig(Config):
+    samples: int = Field(default=32, gt=1)
+    starts: Literal["initial", "any"] = "initial"
+    stride: int = Field(default=4, gt=0)
+    episodes: int = Field(default=4, ge=0)
+    max_steps: int | None = Field(default=None, gt=0)
+    repeats: int = Field(default=20, gt=0)
+    seed: int = 0
+
+
+@dataclass
+class Evaluation:
+    metrics: dict[str, float]
+    per_skill: list[dict[str, Any]]
+    notes: dict[str, Any]
+    starts: npt.NDArray[np.float32]
+    segments: npt.NDArray[np.float32]  # (K, M, H, D) raw
+    rollouts: list[Rollouts] = field(default_factory=list)
+    data_segments: npt.NDArray[np.float32] | None = None
+
+
+def _with_ci(name: str, values: list[float], out: dict[str, float]) -> None:
+    arr = np.asarray(values)
+    out[name] = round(float(arr.mean()), 6)
+    out[f"{name}_ci95"] = round(
+        float(1.96 * arr.std(ddof=1) / np.sqrt(len(arr))) if len(arr) > 1 else 0.0, 6
+    )
+
+
+def _pick_starts(
+    view: DatasetView, horizon: int, config: EvalConfig, rng: np.random.Generator
+) -> tuple[npt.NDArray[np.int64], str]:
+    """Row indices of M start states with H steps of data after them; held-out episodes first."""
+    ep = view.episodes
+    long_enough = (ep.episode_ends - ep.episode_starts) >= horizon
+    pools = []
+    for ids in (view.val_ids, view.train_ids):
+        ids = ids[long_enough[ids]]
+        if config.starts == "initial":
+            rows = ep.episode_starts[ids]
+        else:
+            rows = (
+                np.concatenate(
+                    [np.arange(ep.episode_starts[i], ep.episode_ends[i] - horizon + 1) for i in ids]
+                )
+                if len(ids)
+                else np.zeros(0, np.int64)
+            )
+        pools.append(rng.permutation(rows))
+    chosen = np.concatenate(pools)[: config.samples]
+    source = (
+        "held-out episodes"
+        if len(pools[0]) >= config.samples
+        else f"{min(len(pools[0]), config.samples)} from held-out episodes, the rest from training"
+    )
+    return chosen.astype(np.int64), source
+
+
+def evaluate(
+    store: Store, artifact: Artifact, config: EvalConfig, wanted: set[str] | None = None
+) -> Evaluation:
+    if artifact.manifest.kind != "skills":
+        raise UsageError(
+            f"{artifact.ref} is a {artifact.manifest.kind}, not skills", hint="pass skills/NAME"
+        )
+    unknown = (wanted or set()) - set(METRICS)
+    if unknown:
+        raise UsageError(
+            f"unknown metric {', '.join(sorted(unknown))}", hint=f"choose from {', '.join(METRICS)}"
+        )
+    want = wanted or set(METRICS)
+    skills = Skills(artifact)
+    c = artifact.manifest.config
+    prior = store.resolve(str(c["prior"]))
+    dataset = store.resolve(str(c["dataset"]))
+    view = open_dataset(
+        dataset, float(prior.manifest.config["val_fraction"]), int(prior.manifest.config["seed"])
+    )
+    ep, h, k = view.episodes, skills.horizon, skills.num_skills
+    rng = np.random.default_rng(config.seed)
+    start_rows, start_source = _pick_starts(view, h, config, rng)
+    starts = ep.observations[start_rows]
+    m = len(start_rows)
+    segments = np.stack([skills.plan_batch(starts, i) for i in range(k)])  # (K, M, H, D)
+    obs_std = ep.observations.std(axis=0)
+    rows = np.concatenate([ep.observations, ep.actions], axis=1)
+    real = rows[start_rows[:, None] + np.arange(h)[None, :]]  # the data's own continuation
+    feats = M.displacement_features(
+        segments[..., : skills.obs_dim], obs_std, config.stride
+    ).reshape(k * m, -1)
+    real_feats = M.displacement_features(real[..., : skills.obs_dim], obs_std, config.stride)
+    skill_of = np.repeat(np.arange(k), m)
+    start_of = np.tile(np.arange(m), k)
+    out: dict[str, float] = {"skills": float(k), "samples": float(m)}
+    notes: dict[str, Any] = {
+        "feature_space": M.FEATURE_SPACE.format(stride=config.stride),
+        "starts": f"{config.starts} states, {start_source}",
+        "dataset": dataset.ref,
+    }
+    if "diversity" in want:
+        _with_ci("diversity", [M.diversity(feats, rng) for _ in range(config.repeats)], out)
+        _with_ci(
+            "data_diversity", [M.diversity(real_feats, rng) for _ in range(config.repeats)], out
+        )
+    if "multimodality" in want:
+        _with_ci(
+            "multimodality",
+            [M.multimodality(feats, skill_of, rng) for _ in range(config.repeats)],
+            out,
+        )
+    if "discriminability" in want and k > 1:
+        out["discriminability"] = round(M.heldout_accuracy(feats, skill_of, start_of), 6)
+    if "in_distribution" in want:
+        _in_distribution(view, segments, rows, h, config.stride, rng, out)
+    per_skill: list[dict[str, Any]] = [{"skill": i} for i in range(k)]
+    labels = read_eval_labels(dataset.file("data.h5"))
+    if "modes" in want and labels is not None:
+        _modes(
+            view,
+            labels.mode,
+            labels.names,
+            feats,
+            skill_of,
+            h,
+            config,
+            obs_std,
+            out,
+            per_skill,
+            notes,
+        )
+    results: list[Rollouts] = []
+    if "rollouts" in want and config.episodes > 0 and can_simulate(view.env_id):
+        assert view.env_id is not None
+        results = _rollouts(skills, view, starts, config, labels, out, per_skill)
+        notes["env"] = view.env_id
+    return Evaluation(out, per_skill, notes, starts, segments, results, real)
+
+
+def _in_distribution(
+    view: DatasetView,
+    segments: np.ndarray,
+    rows: np.ndarray,
+    h: int,
+    stride: int,
+    rng: np.random.Generator,
+    out: dict[str, float],
+) -> None:
+    """Mean distance to the nearest training segment, against the data's own held-out value."""
+    seg = make_segments(view.episodes, h)
+    train = seg.subset(view.train_ids)
+    held = seg.subset(view.val_ids) if len(view.val_ids) else train
+    std = rows.std(axis=0)
+    ref_idx = rng.permutation(len(train.starts))[:20000]
+    reference = M.segment_features(train.gather(ref_idx), std, stride)
+    held_idx = rng.permutation(len(held.starts))[:1000]
+    own = M.nearest_distance(M.segment_features(held.gather(held_idx), std, stride), reference)
+    gen = M.nearest_distance(
+        M.segment_features(segments.reshape(-1, *segments.shape[2:]), std, stride), reference
+    )
+    out["in_distribution"] = round(float(gen.mean()), 6)
+    out["data_in_distribution"] = round(float(own.mean()), 6)
+    out["in_distribution_ratio"] = round(float(gen.mean() / max(own.mean(), 1e-9)), 6)
+
+
+def _modes(
+    view: DatasetView,
+    mode: np.ndarray,
+    names: tuple[str, ...],
+    feats: np.ndarray,
+    skill_of: np.ndarray,
+    h: int,
+    config: EvalConfig,
+    obs_std: np.ndarray,
+    out: dict[str, float],
+    per_skill: list[dict[str, Any]],
+    notes: dict[str, Any],
+) -> None:
+    """Evaluation only: the scripted strategy each skill's segments follow (k-NN on real ones)."""
+    seg = make_segments(view.episodes, h)
+    ep = view.episodes
+    if config.starts == "initial":
+        first = np.isin(seg.starts, ep.episode_starts)
+        idx = np.flatnonzero(first)
+    else:
+        idx = np.random.default_rng(config.seed).permutation(len(seg.starts))[:20000]
+    real = seg.gather(idx)
+    real_feats = M.displacement_features(real[..., : ep.obs_dim], obs_std, config.stride)
+    predicted = M.knn_predict(real_feats, mode[seg.starts[idx]], feats)
+    covered = set()
+    for i, info in enumerate(per_skill):
+        mine = predicted[skill_of == i]
+        counts = np.bincount(mine, minlength=len(names) or int(mode.max()) + 1)
+        best = int(counts.argmax())
+        purity = float(counts[best] / max(len(mine), 1))
+        info.update({"mode": names[best] if names else best, "mode_purity": round(purity, 4)})
+        if purity >= 0.5:
+            covered.add(best)
+    n_modes = len(names) or int(mode.max()) + 1
+    out["mode_coverage"] = round(len(covered) / n_modes, 6)
+    out["mode_purity"] = round(float(np.mean([p["mode_purity"] for p in per_skill])), 6)
+    notes["modes"] = (
+        "judged by a 5-NN classifier on real segments labelled with infos/mode (evaluation only)"
+    )
+
+
+def _rollouts(
+    skills: Skills,
+    view: DatasetView,
+    starts: np.ndarray,
+    config: EvalConfig,
+    labels: Any,
+    out: dict[str, float],
+    per_skill: list[dict[str, Any]],
+) -> list[Rollouts]:
+    assert view.env_id is not None
+    results = []
+    for i, info in enumerate(per_skill):
+        r = rollout(
+            skills,
+            i,
+            view.env_id,
+            starts[: config.episodes],
+            max_steps=config.max_steps,
+            seed=config.seed,
+        )
+        results.append(r)
+        info.update(
+            {
+                "success": round(float(r.success.mean()), 4),
+                "return": round(float(r.returns.mean()), 4),
+                "final_coverage": round(
+                    float(np.mean([f.get("coverage", np.nan) for f in r.final_info])), 4
+                ),
+            }
+        )
+    out["success_rate"] = round(float(np.mean([r.success.mean() for r in results])), 6)
+    out["return_mean"] = round(float(np.mean([r.returns.mean() for r in results])), 6)
+    cov = [float(f["coverage"]) for r in results for f in r.final_info if "coverage" in f]
+    if cov:
+        out["final_coverage_mean"] = round(float(np.mean(cov)), 6)
+    if (
+        labels is not None
+    ):  # closed-loop strategy: nearest mode centroid of the episode's net displacement
+        ep = view.episodes
+        disp = ep.observations[ep.episode_ends - 1] - ep.observations[ep.episode_starts]
+        ep_mode = labels.mode[ep.episode_starts]
+        scale = ep.observations.std(axis=0) + 1e-8
+        centroids = np.stack([disp[ep_mode == j].mean(0) for j in np.unique(ep_mode)]) / scale
+        covered = set()
+        for i, r in enumerate(results):
+            final = r.observations[np.arange(len(r.lengths)), r.lengths] - r.observations[:, 0]
+            assigned = np.argmin(
+                (((final / scale)[:, None, :] - centroids[None]) ** 2).sum(-1), axis=1
+            )
+            counts = np.bincount(assigned, minlength=len(centroids))
+            best = int(counts.argmax())
+            purity = counts[best] / len(assigned)
+            per_skill[i]["rollout_mode"] = labels.names[best] if labels.names else best
+            per_skill[i]["rollout_mode_purity"] = round(float(purity), 4)
+            if purity >= 0.5:
+                covered.add(best)
+        out["rollout_mode_coverage"] = round(len(covered) / len(centroids), 6)
+    return results
+
+
+def export(
+    path: Path, evaluation: Evaluation, skills_ref: str, dataset_ref: str, obs_dim: int
+) -> None:
+    """Writes the contract's layout: observations (K, M, H, obs_dim), actions (K, M, H, act_dim)."""
+    import h5py
+
+    seg = evaluation.segments
+    tmp = path.with_name(path.name + ".part")
+    with h5py.File(tmp, "w") as f:
+        f.create_dataset("observations", data=seg[..., :obs_dim])
+        f.create_dataset("actions", data=seg[..., obs_dim:])
+        f.create_dataset("start_states", data=evaluation.starts)
+        f.attrs.update(
+            {
+                "skill_encoding": "one-hot",
+                "skills": skills_ref,
+                "dataset": dataset_ref,
+                "units": "raw",
+                "starts": evaluation.notes["starts"],
+            }
+        )
+        if evaluation.rollouts:
+            g = f.create_group("rollouts")
+            for i, r in enumerate(evaluation.rollouts):
+                s = g.create_group(f"skill_{i}")
+                for key in ("observations", "actions", "rewards", "lengths", "success"):
+                    s.create_dataset(key, data=getattr(r, key))
+    tmp.replace(path)
+
+
+def parents_of(artifact: Artifact) -> list[Parent]:
+    return [Parent(ref=artifact.ref, sha256=artifact.manifest_sha256(), role="skills")]

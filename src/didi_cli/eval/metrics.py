@@ -1,0 +1,108 @@
+"""Metrics on generated behaviour, pure numpy.
+
+Feature space (stated in every report): ``displacement``: for each segment, the state at
+every ``stride``-th step minus the segment's first state, in units of the dataset's
+per-dimension standard deviation, flattened. Diversity and multimodality follow the
+Action2Motion definition (method.md section 7).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+
+F = npt.NDArray[np.float64]
+FEATURE_SPACE = (
+    "state displacement from the segment start, every {stride}th step, in dataset std units"
+)
+
+
+def displacement_features(
+    observations: npt.NDArray[np.floating], std: npt.NDArray[np.floating], stride: int = 4
+) -> F:
+    """(..., H, obs_dim) raw -> (..., F) features."""
+    obs = np.asarray(observations, dtype=np.float64)
+    scale = np.where(np.asarray(std) > 1e-8, std, 1.0)
+    steps = np.arange(stride, obs.shape[-2], stride)
+    if steps.size == 0:
+        steps = np.array([obs.shape[-2] - 1])
+    rel = (obs[..., steps, :] - obs[..., :1, :]) / scale
+    return rel.reshape(*obs.shape[:-2], -1)
+
+
+def segment_features(
+    segments: npt.NDArray[np.floating], std: npt.NDArray[np.floating], stride: int = 4
+) -> F:
+    """(..., H, D) raw -> (..., F): absolute rows every ``stride`` steps in std units."""
+    seg = np.asarray(segments, dtype=np.float64)
+    scale = np.where(np.asarray(std) > 1e-8, std, 1.0)
+    return (seg[..., ::stride, :] / scale).reshape(*seg.shape[:-2], -1)
+
+
+def diversity(features: F, rng: np.random.Generator, pairs: int = 200) -> float:
+    """Mean L2 distance over random pairs (i != j) of all trajectories of all skills."""
+    n = features.shape[0]
+    i = rng.integers(0, n, pairs)
+    j = (i + rng.integers(1, n, pairs)) % n
+    return float(np.linalg.norm(features[i] - features[j], axis=1).mean())
+
+
+def multimodality(
+    features: F, labels: npt.NDArray[np.integer], rng: np.random.Generator, pairs: int = 20
+) -> float:
+    """Mean over classes of the mean L2 distance over random pairs inside the class."""
+    values = []
+    for label in np.unique(labels):
+        members = features[labels == label]
+        if len(members) > 1:
+            values.append(diversity(members, rng, pairs))
+    return float(np.mean(values)) if values else 0.0
+
+
+def nearest_distance(query: F, reference: F, chunk: int = 512) -> F:
+    """(Q,) distance of each query row to its nearest reference row."""
+    ref_sq = (reference**2).sum(1)
+    out = np.empty(query.shape[0])
+    for a in range(0, query.shape[0], chunk):
+        q = query[a : a + chunk]
+        d2 = (q**2).sum(1)[:, None] - 2 * q @ reference.T + ref_sq[None, :]
+        out[a : a + chunk] = np.sqrt(np.maximum(d2.min(axis=1), 0.0))
+    return out
+
+
+def knn_predict(
+    train_x: F, train_y: npt.NDArray[np.integer], query: F, k: int = 5
+) -> npt.NDArray[np.int64]:
+    """Majority label of the k nearest training rows (ties: the nearest wins)."""
+    out = np.empty(query.shape[0], dtype=np.int64)
+    tr_sq = (train_x**2).sum(1)
+    for a in range(0, query.shape[0], 256):
+        q = query[a : a + 256]
+        d2 = (q**2).sum(1)[:, None] - 2 * q @ train_x.T + tr_sq[None, :]
+        nearest = np.argsort(d2, axis=1)[:, :k]
+        for row, idx in enumerate(nearest):
+            votes = np.bincount(train_y[idx], minlength=int(train_y.max()) + 1)
+            best = np.flatnonzero(votes == votes.max())
+            out[a + row] = next(int(train_y[i]) for i in idx if int(train_y[i]) in best)
+    return out
+
+
+def heldout_accuracy(
+    features: F, labels: npt.NDArray[np.integer], groups: npt.NDArray[np.integer], k: int = 5
+) -> float:
+    """Accuracy of a fresh k-NN classifier fitted on half the start states, scored on the rest.
+
+    ``groups`` (the start-state index of each segment) keeps every start state on one side,
+    so the classifier must recognise the skill's behaviour, not the start.
+    """
+    unique = np.unique(groups)
+    rng = np.random.default_rng(0)
+    test_groups = rng.permutation(unique)[: max(1, len(unique) // 2)]
+    test = np.isin(groups, test_groups)
+    if test.all() or not test.any():
+        return float("nan")
+    mean, std = features[~test].mean(0), features[~test].std(0) + 1e-8
+    pred = knn_predict(
+        (features[~test] - mean) / std, labels[~test], (features[test] - mean) / std, k
+    )
+    return float((pred == labels[test]).mean())

@@ -1,0 +1,98 @@
+"""Closed-loop rollouts: re-plan every step, execute the first action."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+import numpy.typing as npt
+
+
+class Planner(Protocol):
+    obs_dim: int
+    act_dim: int
+
+    def act(self, obs: npt.ArrayLike, skill: Any = 0) -> npt.NDArray[np.float32]: ...
+
+
+@dataclass
+class Rollouts:
+    """Episodes of one skill, padded to the longest: observations (N, T+1, obs_dim)."""
+
+    observations: npt.NDArray[np.float64]
+    actions: npt.NDArray[np.float64]
+    rewards: npt.NDArray[np.float64]
+    lengths: npt.NDArray[np.int64]
+    success: npt.NDArray[np.bool_]
+    final_info: list[dict[str, Any]]
+
+    @property
+    def returns(self) -> npt.NDArray[np.float64]:
+        return self.rewards.sum(axis=1)
+
+
+def make_env(env_id: str) -> Any:
+    import gymnasium as gym
+
+    import didi_cli.envs  # noqa: F401  (registers the didi ids)
+
+    return gym.make(env_id)
+
+
+def can_simulate(env_id: str | None) -> bool:
+    if not env_id:
+        return False
+    import gymnasium as gym
+
+    import didi_cli.envs  # noqa: F401
+
+    return env_id in gym.registry
+
+
+def rollout(
+    planner: Planner,
+    skill: Any,
+    env_id: str,
+    starts: npt.NDArray[np.floating],
+    *,
+    max_steps: int | None = None,
+    seed: int = 0,
+) -> Rollouts:
+    """One episode per start state, all stepped together so the planner runs batched."""
+    envs = [make_env(env_id) for _ in range(len(starts))]
+    limit = max_steps or int(envs[0].spec.max_episode_steps or 300)
+    obs = []
+    for i, (env, start) in enumerate(zip(envs, starts, strict=True)):
+        o, _ = env.reset(seed=seed + i, options={"state": np.asarray(start, dtype=np.float64)})
+        obs.append(o)
+    n, obs_dim = len(envs), len(obs[0])
+    act_dim = int(np.prod(envs[0].action_space.shape))
+    all_obs = np.zeros((n, limit + 1, obs_dim))
+    all_act = np.zeros((n, limit, act_dim))
+    rewards = np.zeros((n, limit))
+    lengths = np.zeros(n, dtype=np.int64)
+    success = np.zeros(n, dtype=bool)
+    infos: list[dict[str, Any]] = [{} for _ in range(n)]
+    all_obs[:, 0] = np.stack(obs)
+    alive = np.ones(n, dtype=bool)
+    for t in range(limit):
+        idx = np.flatnonzero(alive)
+        if idx.size == 0:
+            break
+        actions = np.asarray(planner.act(all_obs[idx, t], skill), dtype=np.float64).reshape(
+            idx.size, act_dim
+        )
+        for row, i in enumerate(idx.tolist()):
+            o, r, terminated, truncated, info = envs[i].step(actions[row])
+            all_act[i, t], all_obs[i, t + 1], rewards[i, t] = actions[row], o, r
+            lengths[i] = t + 1
+            success[i] |= bool(info.get("is_success", False))
+            infos[i] = info
+            if terminated or truncated:
+                alive[i] = False
+    for i in range(n):  # pad finished episodes with their last state
+        all_obs[i, lengths[i] + 1 :] = all_obs[i, lengths[i]]
+    for env in envs:
+        env.close()
+    return Rollouts(all_obs, all_act, rewards, lengths, success, infos)

@@ -1,0 +1,132 @@
+"""The diffusion prior over segments: DDPM training, state in-painting, DDIM denoising.
+
+Segments are normalised (B, H, D) tensors with D = obs_dim + act_dim, rows
+[observation, action]. The current state is in-painted into the first observation slot
+of every noisy and every denoised segment (Diffuser-style conditioning).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+import torch
+from pydantic import Field
+from torch import nn
+
+from didi_cli.config import Config
+from didi_cli.models.nets import SinusoidalEmbedding, TemporalUNet
+from didi_cli.models.normalizer import Normalizer
+
+
+class PriorConfig(Config):
+    """Hyperparameters of ``didi train-prior`` (``--set`` keys)."""
+
+    horizon: int = Field(default=32, gt=1)
+    channels: int = Field(default=32, gt=0)
+    dim_mults: tuple[int, ...] = (1, 2, 4)
+    diffusion_steps: int = Field(default=100, gt=1)
+    predict: Literal["x0", "epsilon"] = "x0"
+    ema_decay: float = Field(default=0.995, ge=0.0, lt=1.0)
+    batch_size: int = Field(default=128, gt=0)
+    learning_rate: float = Field(default=2e-4, gt=0.0)
+    steps: int = Field(default=3000, gt=0)
+    val_fraction: float = Field(default=0.1, ge=0.0, lt=1.0)
+    val_every: int = Field(default=500, gt=0)
+    checkpoint_every: int = Field(default=500, gt=0)
+    sample_steps: int = Field(default=20, gt=0)
+    seed: int = 0
+
+
+def cosine_alphas_cumprod(steps: int, s: float = 0.008) -> torch.Tensor:
+    """abar_n for n = 0..steps-1 (Nichol & Dhariwal 2021), betas clipped at 0.999."""
+    t = torch.linspace(0, steps, steps + 1, dtype=torch.float64) / steps
+    f = torch.cos((t + s) / (1 + s) * math.pi / 2) ** 2
+    betas = (1 - f[1:] / f[:-1]).clamp(max=0.999)
+    return torch.cumprod(1 - betas, dim=0).float()
+
+
+class DiffusionPrior(nn.Module):
+    alphas_cumprod: torch.Tensor
+
+    def __init__(self, obs_dim: int, act_dim: int, config: PriorConfig) -> None:
+        super().__init__()
+        self.obs_dim, self.act_dim, self.config = obs_dim, act_dim, config
+        dim = obs_dim + act_dim
+        emb = config.channels
+        self.time_embedding = nn.Sequential(
+            SinusoidalEmbedding(emb), nn.Linear(emb, emb * 4), nn.Mish(), nn.Linear(emb * 4, emb)
+        )
+        self.denoiser = TemporalUNet(
+            in_dim=dim,
+            out_dim=dim,
+            cond_dim=emb,
+            horizon=config.horizon,
+            channels=config.channels,
+            dim_mults=config.dim_mults,
+        )
+        self.normalizer = Normalizer(dim)
+        self.register_buffer("alphas_cumprod", cosine_alphas_cumprod(config.diffusion_steps))
+
+    @property
+    def num_steps(self) -> int:
+        return int(self.alphas_cumprod.shape[0])
+
+    def inpaint(self, x: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+        """x: (B, H, D), state: (B, obs_dim) normalised -> x with row 0's state replaced."""
+        x = x.clone()
+        x[:, 0, : self.obs_dim] = state
+        return x
+
+    def _abar(self, n: torch.Tensor) -> torch.Tensor:
+        return self.alphas_cumprod[n][:, None, None]
+
+    def q_sample(self, x0: torch.Tensor, n: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+        abar = self._abar(n)
+        return abar.sqrt() * x0 + (1 - abar).sqrt() * noise
+
+    def predict_x0(self, x_n: torch.Tensor, n: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+        """The denoised segment for noisy x_n at per-sample levels n (B,), state in-painted."""
+        x_n = self.inpaint(x_n, state)
+        out = self.denoiser(x_n, self.time_embedding(n))
+        if self.config.predict == "epsilon":
+            abar = self._abar(n)
+            out = (x_n - (1 - abar).sqrt() * out) / abar.sqrt()
+        return self.inpaint(out, state)
+
+    def loss(self, x0: torch.Tensor) -> torch.Tensor:
+        """DDPM loss on clean normalised segments (B, H, D); the in-painted slot is excluded."""
+        n = torch.randint(0, self.num_steps, (x0.shape[0],), device=x0.device)
+        noise = torch.randn_like(x0)
+        state = x0[:, 0, : self.obs_dim]
+        x_n = self.inpaint(self.q_sample(x0, n, noise), state)
+        out = self.denoiser(x_n, self.time_embedding(n))
+        target = x0 if self.config.predict == "x0" else noise
+        mask = torch.ones_like(x0)
+        mask[:, 0, : self.obs_dim] = 0
+        return ((out - target) ** 2 * mask).sum() / mask.sum()
+
+    def denoise(
+        self, x_n: torch.Tensor, n: torch.Tensor, state: torch.Tensor, steps: int
+    ) -> torch.Tensor:
+        """Deterministic DDIM from per-sample levels n (B,) down to a clean segment."""
+        x = x_n
+        n_float = n.float()
+        for k in range(steps):
+            level = torch.round(n_float * (1 - k / steps)).long()
+            nxt = torch.round(n_float * (1 - (k + 1) / steps)).long()
+            x0 = self.predict_x0(x, level, state).clamp(-1, 1)
+            if k == steps - 1:
+                return self.inpaint(x0, state)
+            abar, abar_next = self._abar(level), self._abar(nxt)
+            eps = (x - abar.sqrt() * x0) / (1 - abar).sqrt().clamp(min=1e-6)
+            x = abar_next.sqrt() * x0 + (1 - abar_next).sqrt() * eps
+        return self.inpaint(x, state)
+
+    @torch.no_grad()
+    def sample(self, state: torch.Tensor, steps: int | None = None) -> torch.Tensor:
+        """Segments (B, H, D) from pure noise for normalised states (B, obs_dim)."""
+        shape = (state.shape[0], self.config.horizon, self.obs_dim + self.act_dim)
+        x = torch.randn(shape, device=state.device)
+        n = torch.full((state.shape[0],), self.num_steps - 1, device=state.device)
+        return self.denoise(x, n, state, steps or self.config.sample_steps)

@@ -1,0 +1,41 @@
+"""Per-dimension normalisation to [-1, 1], fitted on data and saved with the model."""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+import torch
+from torch import nn
+
+
+class Normalizer(nn.Module):
+    """Min-max per feature: raw (…, D) <-> normalised (…, D) in [-1, 1].
+
+    Constant features map to 0. The bounds are buffers, so they travel in the state dict.
+    """
+
+    low: torch.Tensor
+    high: torch.Tensor
+
+    def __init__(self, dim: int) -> None:
+        super().__init__()
+        self.register_buffer("low", -torch.ones(dim))
+        self.register_buffer("high", torch.ones(dim))
+
+    @classmethod
+    def fit(cls, data: npt.NDArray[np.floating]) -> Normalizer:
+        norm = cls(data.shape[-1])
+        flat = data.reshape(-1, data.shape[-1]).astype(np.float64)
+        norm.low.copy_(torch.as_tensor(flat.min(axis=0), dtype=torch.float32))
+        norm.high.copy_(torch.as_tensor(flat.max(axis=0), dtype=torch.float32))
+        return norm
+
+    def _scale(self) -> torch.Tensor:
+        span = self.high - self.low
+        return torch.where(span > 1e-8, span, torch.ones_like(span)) / 2
+
+    def normalize(self, x: torch.Tensor) -> torch.Tensor:
+        return (x - (self.low + self.high) / 2) / self._scale()
+
+    def unnormalize(self, x: torch.Tensor) -> torch.Tensor:
+        return x * self._scale() + (self.low + self.high) / 2

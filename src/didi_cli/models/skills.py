@@ -1,0 +1,104 @@
+"""The contextual skill policy pi(tau | s_t, z) and the discriminator q(z | tau).
+
+The policy maps a normalised state and a skill vector to a whole normalised segment in
+one forward pass. Its input is the state repeated over the horizon in the observation
+channels and a t/H ramp in the action channels (as in the authors' code); the skill
+vector conditions every residual block. The first observation slot of the output is
+the given state.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from didi_cli.models.nets import TemporalUNet, mlp
+from didi_cli.models.normalizer import Normalizer
+
+
+class SkillPolicy(nn.Module):
+    def __init__(
+        self,
+        obs_dim: int,
+        act_dim: int,
+        *,
+        num_skills: int,
+        horizon: int,
+        channels: int,
+        dim_mults: tuple[int, ...],
+    ) -> None:
+        super().__init__()
+        self.obs_dim, self.act_dim, self.num_skills, self.horizon = (
+            obs_dim,
+            act_dim,
+            num_skills,
+            horizon,
+        )
+        self.skill_embedding = nn.Sequential(
+            nn.Linear(num_skills, channels * 4), nn.Mish(), nn.Linear(channels * 4, channels)
+        )
+        self.net = TemporalUNet(
+            in_dim=obs_dim + act_dim,
+            out_dim=obs_dim + act_dim,
+            cond_dim=channels,
+            horizon=horizon,
+            channels=channels,
+            dim_mults=dim_mults,
+        )
+        self.normalizer = Normalizer(obs_dim + act_dim)
+
+    def forward(self, state: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        """state: (B, obs_dim) normalised, z: (B, K) skill vectors -> (B, H, D) normalised."""
+        b = state.shape[0]
+        ramp = torch.linspace(0, 1, self.horizon, device=state.device)[None, :, None]
+        x = torch.cat(
+            [
+                state[:, None, :].expand(b, self.horizon, self.obs_dim),
+                ramp.expand(b, self.horizon, self.act_dim),
+            ],
+            dim=-1,
+        )
+        out = self.net(x, self.skill_embedding(z))
+        first = torch.cat([state, out[:, 0, self.obs_dim :]], dim=-1)[:, None, :]
+        return torch.cat([first, out[:, 1:]], dim=1)
+
+    def normalize_state(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.normalizer.normalize(
+            torch.cat([obs, obs.new_zeros(obs.shape[0], self.act_dim)], -1)
+        )[:, : self.obs_dim]
+
+
+def displacement_features(segment: torch.Tensor, obs_dim: int) -> torch.Tensor:
+    """(B, H, D) normalised -> (B, (H-1) * obs_dim): each later state minus the first.
+
+    The discriminator sees what a segment does from its start, not where it starts: all
+    skills share the start state, so it carries no information about z.
+    """
+    obs = segment[:, :, :obs_dim]
+    return (obs[:, 1:] - obs[:, :1]).flatten(1)
+
+
+class Discriminator(nn.Module):
+    """q(z | tau): K logits from the displacement features of a segment."""
+
+    def __init__(self, obs_dim: int, horizon: int, num_skills: int, hidden: int) -> None:
+        super().__init__()
+        self.obs_dim = obs_dim
+        self.net = mlp((horizon - 1) * obs_dim, hidden, num_skills)
+
+    def forward(self, segment: torch.Tensor, noise: float = 0.0) -> torch.Tensor:
+        features = displacement_features(segment, self.obs_dim)
+        if noise > 0:
+            features = features + noise * torch.randn_like(features)
+        return self.net(features)
+
+
+class RewardModel(nn.Module):
+    """R(tau): the mean per-step reward of a normalised segment, regressed on dataset rewards."""
+
+    def __init__(self, horizon: int, dim: int, hidden: int) -> None:
+        super().__init__()
+        self.net = mlp(horizon * dim, hidden, 1)
+
+    def forward(self, segment: torch.Tensor) -> torch.Tensor:
+        return self.net(segment.flatten(1)).squeeze(-1)

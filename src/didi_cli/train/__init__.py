@@ -1,0 +1,1 @@
+"""Training: one loop (loop.py) and one objective per method (prior.py, didi.py)."""

@@ -1,0 +1,334 @@
+"""``didi train-skills``: the DIDI objective, distilling the frozen prior into skills.
+
+    J = E_{z, s_t, tau = pi(s_t, z)} [ log q(z | tau) - log p(z)
+                                       + lambda_R R(tau)
+                                       - lambda_D || tau - sg(target(tau)) ||^2 ]
+
+The prior term uses the "relabel" reading: noise the policy's segment to a random level
+n, denoise it with the frozen prior (``prior_target``: DDIM down to a clean segment, or
+the one-step x0 estimate as in the authors' code), and regress the policy output onto
+the detached result, weighted equally per n or by SNR_n (``prior_weighting``). For an
+x0-predicting prior the one-step SNR-weighted form is the paper's epsilon loss.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from pydantic import Field
+
+from didi_cli.config import Config
+from didi_cli.data.windows import make_segments
+from didi_cli.models.diffusion import DiffusionPrior
+from didi_cli.models.skills import Discriminator, RewardModel, SkillPolicy
+from didi_cli.store import Artifact, Parent, Store
+from didi_cli.train.loop import (
+    Progress,
+    load_weights,
+    publish,
+    resolve_device,
+    run_dir,
+    seed_everything,
+    train,
+)
+from didi_cli.train.prior import SegmentBatches, load_prior, open_dataset
+
+POLICY_FILE = "policy.pt"
+DISCRIMINATOR_FILE = "discriminator.pt"
+REWARD_FILE = "reward.pt"
+
+
+class SkillConfig(Config):
+    """Hyperparameters of ``didi train-skills`` (``--set`` keys)."""
+
+    skills: int = Field(default=4, ge=1)
+    channels: int = Field(default=32, gt=0)
+    dim_mults: tuple[int, ...] = (1, 2, 4)
+    diversity_weight: float = Field(default=1.0, ge=0.0)
+    prior_weight: float = Field(default=1.0, ge=0.0)
+    reward_weight: float = Field(default=0.0, ge=0.0)
+    prior_target: Literal["ddim", "one-step"] = "ddim"
+    target_steps: int = Field(default=4, ge=1)
+    noise_low: float = Field(default=0.2, ge=0.0, le=1.0)
+    noise_high: float = Field(default=0.6, ge=0.0, le=1.0)
+    prior_weighting: Literal["equal", "snr"] = "equal"
+    random_start_prob: float = Field(default=0.0, ge=0.0, le=1.0)
+    disc_noise: float = Field(default=0.1, ge=0.0)
+    disc_hidden: int = Field(default=256, gt=0)
+    starts: Literal["any", "initial"] = "any"
+    batch_size: int = Field(default=128, gt=0)
+    learning_rate: float = Field(default=2e-4, gt=0.0)
+    disc_learning_rate: float = Field(default=2e-4, gt=0.0)
+    steps: int = Field(default=2000, gt=0)
+    val_every: int = Field(default=250, gt=0)
+    checkpoint_every: int = Field(default=250, gt=0)
+    seed: int = 0
+
+
+class DIDIObjective:
+    def __init__(
+        self,
+        prior: DiffusionPrior,
+        policy: SkillPolicy,
+        disc: Discriminator,
+        reward: RewardModel | None,
+        starts: torch.Tensor,
+        val_starts: torch.Tensor,
+        reward_batches: tuple[SegmentBatches, torch.Tensor] | None,
+        config: SkillConfig,
+    ) -> None:
+        self.prior, self.policy, self.disc, self.reward, self.config = (
+            prior,
+            policy,
+            disc,
+            reward,
+            config,
+        )
+        self.starts, self.val_starts, self.reward_batches = starts, val_starts, reward_batches
+        self.policy_opt = torch.optim.Adam(policy.parameters(), lr=config.learning_rate)
+        self.disc_opt = torch.optim.Adam(disc.parameters(), lr=config.disc_learning_rate)
+        self.reward_opt = (
+            torch.optim.Adam(reward.parameters(), lr=1e-3) if reward is not None else None
+        )
+
+    def modules(self) -> dict[str, torch.nn.Module]:
+        mods: dict[str, torch.nn.Module] = {"policy": self.policy, "discriminator": self.disc}
+        if self.reward is not None:
+            mods["reward"] = self.reward
+        return mods
+
+    def optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        opts: dict[str, torch.optim.Optimizer] = {
+            "policy": self.policy_opt,
+            "discriminator": self.disc_opt,
+        }
+        if self.reward_opt is not None:
+            opts["reward"] = self.reward_opt
+        return opts
+
+    def _batch(self, starts: torch.Tensor, size: int) -> tuple[torch.Tensor, torch.Tensor]:
+        idx = torch.randint(0, starts.shape[0], (size,), device=starts.device)
+        z = torch.randint(0, self.config.skills, (size,), device=starts.device)
+        return starts[idx], z
+
+    def prior_target(
+        self, segment: torch.Tensor, state: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """(detached target segment, per-sample weight) for the prior regulariser."""
+        c, prior = self.config, self.prior
+        b, big_n = segment.shape[0], prior.num_steps
+        low = int(c.noise_low * (big_n - 1))
+        high = max(int(c.noise_high * (big_n - 1)), low + 1)
+        n = torch.randint(low, high, (b,), device=segment.device)
+        noise = torch.randn_like(segment)
+        x_n = prior.q_sample(segment.detach(), n, noise)
+        # any random start is drawn per sample: pure noise at the last level
+        fresh = torch.rand(b, device=segment.device) < c.random_start_prob
+        x_n = torch.where(fresh[:, None, None], noise, x_n)
+        n = torch.where(fresh, torch.full_like(n, big_n - 1), n)
+        with torch.no_grad():
+            if c.prior_target == "ddim":
+                target = prior.denoise(x_n, n, state, c.target_steps)
+            else:
+                target = prior.predict_x0(x_n, n, state)
+        if c.prior_weighting == "snr":
+            abar = prior.alphas_cumprod[n]
+            weight = (abar / (1 - abar)).clamp(max=20.0)
+            weight = weight / weight.mean()
+        else:
+            weight = torch.ones(b, device=segment.device)
+        return target, weight
+
+    def _losses(
+        self, state: torch.Tensor, z: torch.Tensor
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor], torch.Tensor]:
+        c = self.config
+        onehot = F.one_hot(z, c.skills).float()
+        segment = self.policy(state, onehot)
+        target, weight = self.prior_target(segment, state)
+        err = ((segment - target) ** 2)[:, 1:].mean(dim=(1, 2))  # row 0's state is given
+        prior_loss = (weight * err).mean()
+        logits = self.disc(segment, noise=c.disc_noise)
+        # diversity = log q(z|tau) - log p(z) with a uniform p(z)
+        diversity = -F.cross_entropy(logits, z) + float(np.log(c.skills))
+        total = c.prior_weight * prior_loss - c.diversity_weight * diversity
+        parts = {"loss/prior_reg": prior_loss, "objective/diversity": diversity}
+        if self.reward is not None and c.reward_weight > 0:
+            r = self.reward(segment).mean()
+            total = total - c.reward_weight * r
+            parts["objective/reward"] = r
+        return total, parts, segment
+
+    def step(self) -> dict[str, float]:
+        c = self.config
+        state, z = self._batch(self.starts, c.batch_size)
+        total, parts, segment = self._losses(state, z)
+        self.policy_opt.zero_grad(set_to_none=True)
+        total.backward()
+        self.policy_opt.step()
+        # the discriminator learns on the policy's (detached, noised) segments
+        disc_loss = F.cross_entropy(self.disc(segment.detach(), noise=c.disc_noise), z)
+        self.disc_opt.zero_grad(set_to_none=True)
+        disc_loss.backward()
+        self.disc_opt.step()
+        out = {k: float(v.detach()) for k, v in parts.items()}
+        out["loss/discriminator"] = float(disc_loss.detach())
+        if (
+            self.reward is not None
+            and self.reward_opt is not None
+            and self.reward_batches is not None
+        ):
+            batches, targets = self.reward_batches
+            idx = torch.randint(0, len(batches), (c.batch_size,), device=targets.device)
+            r_loss = F.mse_loss(self.reward(batches.take(idx)), targets[idx])
+            self.reward_opt.zero_grad(set_to_none=True)
+            r_loss.backward()
+            self.reward_opt.step()
+            out["loss/reward_model"] = float(r_loss.detach())
+        return out
+
+    def validate(self) -> dict[str, float]:
+        state = torch.get_rng_state()
+        torch.manual_seed(4321)
+        s, z = self._batch(self.val_starts, 512)
+        _, parts, segment = self._losses(s, z)
+        acc = (self.disc(segment).argmax(-1) == z).float().mean()
+        torch.set_rng_state(state)
+        return {
+            "val/prior_reg": float(parts["loss/prior_reg"]),
+            "val/diversity": float(parts["objective/diversity"]),
+            "val/train_discriminator_accuracy": float(acc),
+        }
+
+
+def _start_states(view: Any, ids: np.ndarray, starts: str) -> np.ndarray:
+    episodes = view.episodes
+    if starts == "initial":
+        return episodes.observations[episodes.episode_starts[ids]]
+    rows = np.concatenate(
+        [np.arange(episodes.episode_starts[i], episodes.episode_ends[i]) for i in ids]
+    )
+    return episodes.observations[rows]
+
+
+def train_skills(
+    store: Store,
+    prior_artifact: Artifact,
+    config: SkillConfig,
+    *,
+    name: str | None = None,
+    device: str = "auto",
+    resume: bool = False,
+    fresh: bool = False,
+    progress: Progress | None = None,
+) -> Artifact:
+    """Trains K skills against a frozen prior and publishes ``skills/<name>``."""
+    from didi_cli.errors import UsageError
+
+    if prior_artifact.manifest.kind != "prior":
+        raise UsageError(
+            f"{prior_artifact.ref} is a {prior_artifact.manifest.kind}, not a prior",
+            hint="pass --prior prior/NAME",
+        )
+    name = name or prior_artifact.manifest.name
+    dev = resolve_device(device)
+    seed_everything(config.seed)
+    prior = load_prior(prior_artifact).to(dev).requires_grad_(False)
+    pc = prior_artifact.manifest.config
+    dataset = store.resolve(str(pc["dataset"]))
+    view = open_dataset(dataset, float(pc["val_fraction"]), int(pc["seed"]))
+    obs_dim, act_dim, horizon = prior.obs_dim, prior.act_dim, prior.config.horizon
+    policy = SkillPolicy(
+        obs_dim,
+        act_dim,
+        num_skills=config.skills,
+        horizon=horizon,
+        channels=config.channels,
+        dim_mults=config.dim_mults,
+    )
+    policy.normalizer.load_state_dict(prior.normalizer.state_dict())
+    disc = Discriminator(obs_dim, horizon, config.skills, config.disc_hidden)
+    reward = (
+        RewardModel(horizon, obs_dim + act_dim, config.disc_hidden)
+        if config.reward_weight > 0
+        else None
+    )
+    policy.to(dev), disc.to(dev)
+    if reward is not None:
+        reward.to(dev)
+
+    def norm_states(raw: np.ndarray) -> torch.Tensor:
+        return policy.normalize_state(torch.as_tensor(raw, device=dev))
+
+    val_ids = view.val_ids if len(view.val_ids) else view.train_ids
+    starts = norm_states(_start_states(view, view.train_ids, config.starts))
+    val_starts = norm_states(_start_states(view, val_ids, config.starts))
+    reward_batches = None
+    if reward is not None:
+        segments = make_segments(view.episodes, horizon).subset(view.train_ids)
+        batches = SegmentBatches(segments, policy.normalizer, dev)
+        rewards = view.episodes.rewards[
+            segments.starts[:, None] + np.arange(horizon)[None, :]
+        ].mean(axis=1)
+        reward_batches = (batches, torch.as_tensor(rewards, device=dev))
+    objective = DIDIObjective(
+        prior, policy, disc, reward, starts, val_starts, reward_batches, config
+    )
+    run_config = {
+        **config.model_dump(mode="json"),
+        "prior": prior_artifact.ref,
+        "dataset": dataset.ref,
+        "obs_dim": obs_dim,
+        "act_dim": act_dim,
+        "horizon": horizon,
+        "skill_encoding": "one-hot",
+    }
+    result = train(
+        objective,
+        directory=run_dir(store, "skills", name),
+        config=run_config,
+        steps=config.steps,
+        checkpoint_every=config.checkpoint_every,
+        val_every=config.val_every,
+        resume=resume,
+        fresh=fresh,
+        progress=progress,
+    )
+    weights = {POLICY_FILE: policy.state_dict(), DISCRIMINATOR_FILE: disc.state_dict()}
+    if reward is not None:
+        weights[REWARD_FILE] = reward.state_dict()
+    metrics = {k: round(v, 6) for k, v in result.final.items()}
+    metrics["steps"] = float(result.steps)
+    parents = [
+        Parent(ref=prior_artifact.ref, sha256=prior_artifact.manifest_sha256(), role="prior"),
+        Parent(ref=dataset.ref, sha256=dataset.manifest_sha256(), role="dataset"),
+    ]
+    return publish(
+        store,
+        "skills",
+        name,
+        result,
+        weights=weights,
+        config=run_config,
+        parents=parents,
+        metrics=metrics,
+        info={"env": view.env_id},
+    )
+
+
+def load_policy(artifact: Artifact) -> SkillPolicy:
+    """Rebuilds the skill policy from its artifact alone."""
+    c = artifact.manifest.config
+    policy = SkillPolicy(
+        int(c["obs_dim"]),
+        int(c["act_dim"]),
+        num_skills=int(c["skills"]),
+        horizon=int(c["horizon"]),
+        channels=int(c["channels"]),
+        dim_mults=tuple(int(m) for m in c["dim_mults"]),
+    )
+    policy.load_state_dict(load_weights(artifact.file(POLICY_FILE)))
+    return policy.eval()

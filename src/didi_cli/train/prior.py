@@ -1,0 +1,208 @@
+"""``didi train-prior``: a DDPM over dataset segments."""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from didi_cli.data.episodes import Episodes, read_episodes
+from didi_cli.data.windows import Segments, make_segments, split_episodes
+from didi_cli.models.diffusion import DiffusionPrior, PriorConfig
+from didi_cli.models.normalizer import Normalizer
+from didi_cli.store import Artifact, Parent, Store
+from didi_cli.train.loop import (
+    Progress,
+    load_weights,
+    publish,
+    resolve_device,
+    run_dir,
+    seed_everything,
+    train,
+)
+
+MODEL_FILE = "model.pt"
+
+
+@torch.no_grad()
+def ema_update(ema: torch.nn.Module, model: torch.nn.Module, decay: float) -> None:
+    for e, p in zip(ema.parameters(), model.parameters(), strict=True):
+        e.mul_(decay).add_(p.detach(), alpha=1 - decay)
+
+
+class SegmentBatches:
+    """Normalised segments on the device, drawn by index arithmetic (no copies per batch)."""
+
+    def __init__(self, segments: Segments, normalizer: Normalizer, device: torch.device) -> None:
+        rows = torch.as_tensor(segments.rows, device=device)
+        self.rows = normalizer.to(device).normalize(rows)
+        self.starts = torch.as_tensor(segments.starts, device=device)
+        self.offsets = torch.arange(segments.horizon, device=device)
+
+    def __len__(self) -> int:
+        return int(self.starts.shape[0])
+
+    def sample(self, batch_size: int) -> torch.Tensor:
+        idx = torch.randint(0, len(self), (batch_size,), device=self.starts.device)
+        return self.take(idx)
+
+    def take(self, idx: torch.Tensor) -> torch.Tensor:
+        return self.rows[self.starts[idx][:, None] + self.offsets[None, :]]
+
+
+class PriorObjective:
+    def __init__(
+        self,
+        model: DiffusionPrior,
+        train_batches: SegmentBatches,
+        val_batches: SegmentBatches | None,
+        config: PriorConfig,
+    ) -> None:
+        self.model, self.config = model, config
+        self.ema = copy.deepcopy(model).requires_grad_(False)
+        self.train_batches, self.val_batches = train_batches, val_batches
+        self.optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
+
+    def modules(self) -> dict[str, torch.nn.Module]:
+        return {"model": self.model, "ema": self.ema}
+
+    def optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        return {"model": self.optimizer}
+
+    def step(self) -> dict[str, float]:
+        loss = self.model.loss(self.train_batches.sample(self.config.batch_size))
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()
+        ema_update(self.ema, self.model, self.config.ema_decay)
+        return {"loss/prior": loss.item()}
+
+    def validate(self) -> dict[str, float]:
+        if self.val_batches is None:
+            return {}
+        # The same segments and noise every time, without disturbing the training RNG.
+        state = torch.get_rng_state()
+        torch.manual_seed(1234)
+        n = min(len(self.val_batches), 1024)
+        idx = (
+            torch.linspace(0, len(self.val_batches) - 1, n)
+            .long()
+            .to(self.val_batches.starts.device)
+        )
+        loss = float(self.ema.loss(self.val_batches.take(idx)))
+        torch.set_rng_state(state)
+        return {"val/prior_loss": loss}
+
+
+@dataclass(frozen=True)
+class DatasetView:
+    """A dataset artifact's episodes, split by whole episodes."""
+
+    artifact: Artifact
+    episodes: Episodes
+    train_ids: np.ndarray
+    val_ids: np.ndarray
+
+    @property
+    def env_id(self) -> str | None:
+        env = self.artifact.manifest.info.get("env")
+        return str(env) if env else None
+
+
+def open_dataset(artifact: Artifact, val_fraction: float, seed: int) -> DatasetView:
+    if artifact.manifest.kind != "dataset":
+        from didi_cli.errors import UsageError
+
+        raise UsageError(
+            f"{artifact.ref} is a {artifact.manifest.kind}, not a dataset",
+            hint="pass --dataset dataset/NAME",
+        )
+    episodes = read_episodes(artifact.file("data.h5"))
+    train_ids, val_ids = split_episodes(episodes.num_episodes, val_fraction, seed)
+    return DatasetView(artifact, episodes, train_ids, val_ids)
+
+
+def train_prior(
+    store: Store,
+    dataset: Artifact,
+    config: PriorConfig,
+    *,
+    name: str | None = None,
+    device: str = "auto",
+    resume: bool = False,
+    fresh: bool = False,
+    progress: Progress | None = None,
+) -> Artifact:
+    """Trains a diffusion prior on ``dataset`` and publishes ``prior/<name>``."""
+    name = name or dataset.manifest.name
+    dev = resolve_device(device)
+    seed_everything(config.seed)
+    view = open_dataset(dataset, config.val_fraction, config.seed)
+    segments = make_segments(view.episodes, config.horizon)
+    train_segments = segments.subset(view.train_ids)
+    val_segments = segments.subset(view.val_ids) if len(view.val_ids) else None
+    model = DiffusionPrior(view.episodes.obs_dim, view.episodes.act_dim, config)
+    model.normalizer.load_state_dict(Normalizer.fit(train_segments.rows).state_dict())
+    model.to(dev)
+    objective = PriorObjective(
+        model,
+        SegmentBatches(train_segments, model.normalizer, dev),
+        SegmentBatches(val_segments, model.normalizer, dev)
+        if val_segments and len(val_segments.starts)
+        else None,
+        config,
+    )
+    run_config = prior_run_config(dataset, view, config)
+    result = train(
+        objective,
+        directory=run_dir(store, "prior", name),
+        config=run_config,
+        steps=config.steps,
+        checkpoint_every=config.checkpoint_every,
+        val_every=config.val_every,
+        resume=resume,
+        fresh=fresh,
+        progress=progress,
+    )
+    metrics = {k: round(v, 6) for k, v in result.final.items()}
+    metrics.update(
+        {
+            "steps": float(result.steps),
+            "parameters": float(sum(p.numel() for p in model.parameters())),
+        }
+    )
+    return publish(
+        store,
+        "prior",
+        name,
+        result,
+        weights={MODEL_FILE: objective.ema.state_dict()},
+        config=run_config,
+        parents=[Parent(ref=dataset.ref, sha256=dataset.manifest_sha256(), role="dataset")],
+        metrics=metrics,
+        info={"env": view.env_id, "train_segments": len(train_segments.starts)},
+    )
+
+
+def prior_run_config(dataset: Artifact, view: DatasetView, config: PriorConfig) -> dict[str, Any]:
+    return {
+        **config.model_dump(mode="json"),
+        "dataset": dataset.ref,
+        "obs_dim": view.episodes.obs_dim,
+        "act_dim": view.episodes.act_dim,
+        "val_episodes": [int(i) for i in view.val_ids],
+    }
+
+
+def load_prior(artifact: Artifact) -> DiffusionPrior:
+    """Rebuilds a prior from its artifact alone (config + state dict)."""
+    c = artifact.manifest.config
+    config = PriorConfig.model_validate(
+        {k: v for k, v in c.items() if k in PriorConfig.model_fields}
+    )
+    model = DiffusionPrior(int(c["obs_dim"]), int(c["act_dim"]), config)
+    model.load_state_dict(load_weights(artifact.file(MODEL_FILE)))
+    return model.eval()

@@ -1,0 +1,200 @@
+"""The whole chain with tiny models: fetch -> train-prior -> train-skills -> evaluate -> API."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+import torch
+
+import didi_cli
+from conftest import Result
+from didi_cli.store import Store
+from didi_cli.train.loop import read_metrics
+
+Didi = Callable[..., Result]
+TINY_PRIOR = [
+    "--set",
+    "horizon=8",
+    "--set",
+    "channels=8",
+    "--set",
+    "dim_mults=[1, 2]",
+    "--set",
+    "diffusion_steps=10",
+    "--set",
+    "batch_size=16",
+    "--set",
+    "val_every=5",
+    "--set",
+    "checkpoint_every=5",
+]
+TINY_SKILLS = [
+    "--set",
+    "channels=8",
+    "--set",
+    "dim_mults=[1, 2]",
+    "--set",
+    "batch_size=16",
+    "--set",
+    "val_every=5",
+    "--set",
+    "checkpoint_every=5",
+    "--set",
+    "disc_hidden=16",
+    "--set",
+    "target_steps=2",
+]
+
+
+@pytest.fixture
+def prior(didi: Didi, store: Path) -> str:
+    data = didi("fetch-data", "push-t-mix", "--set", "episodes=8", "--json")
+    assert data.code == 0, data.stderr
+    trained = didi(
+        "train-prior", "--dataset", "-", "--steps", "10", "--json", *TINY_PRIOR, stdin=data.stdout
+    )
+    assert trained.code == 0, trained.stderr
+    return str(trained.json()["artifact"])
+
+
+def test_chain_through_pipes_and_python_api(
+    didi: Didi, store: Path, prior: str, tmp_path: Path
+) -> None:
+    assert prior == "prior/push-t-mix@v1"
+    skills = didi(
+        "train-skills", "--prior", prior, "--skills", "3", "--steps", "6", "--json", *TINY_SKILLS
+    )
+    assert skills.code == 0, skills.stderr
+    out = tmp_path / "out.h5"
+    ev = didi(
+        "evaluate",
+        "-",
+        "--samples",
+        "4",
+        "--episodes",
+        "1",
+        "--set",
+        "max_steps=3",
+        "--rollouts",
+        "--export",
+        str(out),
+        "--json",
+        stdin=skills.stdout,
+    )
+    assert ev.code == 0, ev.stderr
+    report = ev.json()
+    for key in (
+        "diversity",
+        "multimodality",
+        "discriminability",
+        "in_distribution_ratio",
+        "success_rate",
+    ):
+        assert key in report["metrics"]
+    assert Path(str(report["figure"])).stat().st_size > 1000
+    with h5py.File(out) as f:
+        assert f["observations"].shape == (3, 4, 8, 5) and f["actions"].shape == (3, 4, 8, 2)
+        assert f.attrs["skill_encoding"] == "one-hot"
+        assert "rollouts/skill_0/observations" in f
+        exported = f["actions"][1, 0]
+        start = f["start_states"][0]
+    lib = didi_cli.load_skills("skills/push-t-mix", store=store)
+    assert lib.num_skills == 3
+    np.testing.assert_allclose(lib.act(start, skill=1), exported[0], rtol=1e-5, atol=1e-4)
+    assert lib.act(np.stack([start, start]), skill=np.eye(3)[2]).shape == (2, 2)
+    plan = lib.plan(start, skill=0)
+    assert plan.shape == (8, 7)
+    np.testing.assert_allclose(
+        plan[0, :5], start, rtol=1e-5, atol=1e-3
+    )  # raw units, first state given
+
+
+def test_interrupted_run_resumes_to_the_same_weights(
+    didi: Didi, store: Path, prior: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from didi_cli.train import loop
+
+    full = didi(
+        "train-skills",
+        "--prior",
+        prior,
+        "--name",
+        "full",
+        "--steps",
+        "10",
+        "--seed",
+        "3",
+        *TINY_SKILLS,
+    )
+    assert full.code == 0, full.stderr
+    calls = {"n": 0}
+    original = loop.train
+
+    def killed_at_7(objective: object, **kwargs: object) -> object:
+        step = objective.step  # type: ignore[attr-defined]
+
+        def step_then_maybe_die() -> dict[str, float]:
+            calls["n"] += 1
+            if calls["n"] == 8:
+                raise KeyboardInterrupt
+            return step()  # type: ignore[no-any-return]
+
+        objective.step = step_then_maybe_die  # type: ignore[attr-defined]
+        return original(objective, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr("didi_cli.train.didi.train", killed_at_7)
+    cut = didi(
+        "train-skills",
+        "--prior",
+        prior,
+        "--name",
+        "cut",
+        "--steps",
+        "10",
+        "--seed",
+        "3",
+        *TINY_SKILLS,
+    )
+    assert cut.code == 130 and "--resume" in cut.stderr
+    assert Store(store).versions("skills", "cut") == []  # nothing published
+    monkeypatch.setattr("didi_cli.train.didi.train", original)
+    again = didi(
+        "train-skills",
+        "--prior",
+        prior,
+        "--name",
+        "cut",
+        "--steps",
+        "10",
+        "--seed",
+        "3",
+        *TINY_SKILLS,
+    )
+    assert again.code == 2 and "--resume" in again.stderr  # refuses to silently restart
+    resumed = didi(
+        "train-skills",
+        "--prior",
+        prior,
+        "--name",
+        "cut",
+        "--steps",
+        "10",
+        "--seed",
+        "3",
+        "--resume",
+        *TINY_SKILLS,
+    )
+    assert resumed.code == 0, resumed.stderr
+    st = Store(store)
+    a = torch.load(st.resolve("skills/full").file("policy.pt"), weights_only=True)
+    b = torch.load(st.resolve("skills/cut").file("policy.pt"), weights_only=True)
+    for key in a:
+        assert torch.equal(a[key], b[key]), key
+    curve_full = [r for r in read_metrics(st.resolve("skills/full").file("metrics.csv"))]
+    curve_cut = [r for r in read_metrics(st.resolve("skills/cut").file("metrics.csv"))]
+    assert curve_full == curve_cut  # the curve continues, neither restarts nor repeats
+    assert st.resolve("skills/cut").manifest.metrics["steps"] == 10

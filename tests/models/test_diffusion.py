@@ -1,0 +1,40 @@
+from __future__ import annotations
+
+import torch
+
+from didi_cli.models.diffusion import DiffusionPrior, PriorConfig, cosine_alphas_cumprod
+
+TINY = PriorConfig(horizon=8, channels=8, dim_mults=(1, 2), diffusion_steps=10, batch_size=16)
+
+
+def test_cosine_schedule_decreases_from_one_towards_zero() -> None:
+    abar = cosine_alphas_cumprod(100)
+    assert abar[0] > 0.99 and abar[-1] < 1e-3
+    assert torch.all(abar[1:] < abar[:-1])
+
+
+def test_state_is_inpainted_in_every_output() -> None:
+    torch.manual_seed(0)
+    prior = DiffusionPrior(3, 2, TINY)
+    state = torch.rand(4, 3) * 2 - 1
+    noisy = torch.randn(4, 8, 5)
+    n = torch.full((4,), 5)
+    assert torch.equal(prior.predict_x0(noisy, n, state)[:, 0, :3], state)
+    assert torch.equal(prior.denoise(noisy, n, state, 3)[:, 0, :3], state)
+    assert torch.equal(prior.sample(state)[:, 0, :3], state)
+
+
+def test_training_lowers_the_loss_on_structured_data() -> None:
+    torch.manual_seed(0)
+    prior = DiffusionPrior(1, 1, TINY)
+    t = torch.linspace(-1, 1, 8)
+    data = torch.stack([torch.stack([t * s, -t * s], -1) for s in torch.rand(256) * 0.9], 0)
+    opt = torch.optim.Adam(prior.parameters(), lr=3e-3)
+    first = prior.loss(data).item()
+    for _ in range(150):
+        loss = prior.loss(data[torch.randint(0, 256, (64,))])
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    torch.manual_seed(1)
+    assert prior.loss(data).item() < 0.5 * first
