@@ -198,3 +198,50 @@ def test_interrupted_run_resumes_to_the_same_weights(
     curve_cut = [r for r in read_metrics(st.resolve("skills/cut").file("metrics.csv"))]
     assert curve_full == curve_cut  # the curve continues, neither restarts nor repeats
     assert st.resolve("skills/cut").manifest.metrics["steps"] == 10
+
+
+def test_reward_term_trains_a_reward_model(didi: Didi, store: Path, prior: str) -> None:
+    result = didi(
+        "train-skills",
+        "--prior",
+        prior,
+        "--name",
+        "rewarded",
+        "--steps",
+        "4",
+        "--json",
+        "--set",
+        "reward_weight=1.0",
+        *TINY_SKILLS,
+    )
+    assert result.code == 0, result.stderr
+    metrics = result.json()["metrics"]
+    assert "loss/reward_model" in metrics and "objective/reward" in metrics
+    assert "reward.pt" in Store(store).resolve("skills/rewarded").manifest.files
+
+
+def test_bad_inputs_to_training(didi: Didi, store: Path, prior: str) -> None:
+    wrong_kind = didi("train-skills", "--prior", "dataset/push-t-mix", "--steps", "1")
+    assert wrong_kind.code == 2 and "not a prior" in wrong_kind.stderr
+    missing = didi("train-prior", "--dataset", "dataset/nope", "--steps", "1")
+    assert missing.code == 6 and "no artifact dataset/nope" in missing.stderr
+    bad_key = didi("train-prior", "--dataset", "dataset/push-t-mix", "--set", "horizn=8")
+    assert bad_key.code == 2 and "unknown config key 'horizn'" in bad_key.stderr
+    too_long = didi(
+        "train-prior",
+        "--dataset",
+        "dataset/push-t-mix",
+        "--set",
+        "horizon=4096",
+        "--set",
+        "dim_mults=[1]",
+        "--steps",
+        "1",
+    )
+    assert too_long.code == 3 and "horizon" in too_long.stderr
+    no_gpu = didi(
+        "train-prior", "--dataset", "dataset/push-t-mix", "--device", "cuda", "--steps", "1"
+    )
+    if not torch.cuda.is_available():
+        assert no_gpu.code == 2 and "no CUDA device" in no_gpu.stderr
+    assert Store(store).versions("prior", "push-t-mix") == [1]

@@ -127,6 +127,9 @@ def evaluate(
         _with_ci(
             "data_diversity", [M.diversity(real_feats, rng) for _ in range(config.repeats)], out
         )
+        per_start = feats.reshape(k, m, -1)
+        values = [M.skill_diversity(per_start, rng) for _ in range(config.repeats)]
+        _with_ci("skill_diversity", values, out)
     if "multimodality" in want:
         _with_ci(
             "multimodality",

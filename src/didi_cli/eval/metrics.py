@@ -47,6 +47,21 @@ def diversity(features: F, rng: np.random.Generator, pairs: int = 200) -> float:
     return float(np.linalg.norm(features[i] - features[j], axis=1).mean())
 
 
+def skill_diversity(features: F, rng: np.random.Generator, pairs: int = 200) -> float:
+    """Mean L2 distance between two different skills from the same start state.
+
+    features: (K, M, F). Unlike ``diversity`` this ignores how start states differ, so it
+    is zero when every skill does the same thing.
+    """
+    k, m = features.shape[:2]
+    if k < 2:
+        return 0.0
+    s = rng.integers(0, m, pairs)
+    a = rng.integers(0, k, pairs)
+    b = (a + rng.integers(1, k, pairs)) % k
+    return float(np.linalg.norm(features[a, s] - features[b, s], axis=1).mean())
+
+
 def multimodality(
     features: F, labels: npt.NDArray[np.integer], rng: np.random.Generator, pairs: int = 20
 ) -> float:

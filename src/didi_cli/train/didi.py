@@ -42,27 +42,33 @@ REWARD_FILE = "reward.pt"
 
 
 class SkillConfig(Config):
-    """Hyperparameters of ``didi train-skills`` (``--set`` keys)."""
+    """Hyperparameters of ``didi train-skills`` (``--set`` keys).
+
+    Defaults are the best of the runs in results/tuning.md (push-t-mix, K = 4): a strong
+    prior weight with low noise levels keeps segments near the data; disc_noise 0.3 makes
+    skills differ by more than a trace (0.1 was satisfied by tiny differences, 1.0 pushed
+    segments far from the data).
+    """
 
     skills: int = Field(default=4, ge=1)
     channels: int = Field(default=32, gt=0)
     dim_mults: tuple[int, ...] = (1, 2, 4)
     diversity_weight: float = Field(default=1.0, ge=0.0)
-    prior_weight: float = Field(default=1.0, ge=0.0)
+    prior_weight: float = Field(default=50.0, ge=0.0)
     reward_weight: float = Field(default=0.0, ge=0.0)
     prior_target: Literal["ddim", "one-step"] = "ddim"
-    target_steps: int = Field(default=4, ge=1)
-    noise_low: float = Field(default=0.2, ge=0.0, le=1.0)
-    noise_high: float = Field(default=0.6, ge=0.0, le=1.0)
+    target_steps: int = Field(default=2, ge=1)
+    noise_low: float = Field(default=0.05, ge=0.0, le=1.0)
+    noise_high: float = Field(default=0.3, ge=0.0, le=1.0)
     prior_weighting: Literal["equal", "snr"] = "equal"
     random_start_prob: float = Field(default=0.0, ge=0.0, le=1.0)
-    disc_noise: float = Field(default=0.1, ge=0.0)
+    disc_noise: float = Field(default=0.3, ge=0.0)
     disc_hidden: int = Field(default=256, gt=0)
     starts: Literal["any", "initial"] = "any"
-    batch_size: int = Field(default=128, gt=0)
+    batch_size: int = Field(default=64, gt=0)
     learning_rate: float = Field(default=2e-4, gt=0.0)
     disc_learning_rate: float = Field(default=2e-4, gt=0.0)
-    steps: int = Field(default=2000, gt=0)
+    steps: int = Field(default=1500, gt=0)
     val_every: int = Field(default=250, gt=0)
     checkpoint_every: int = Field(default=250, gt=0)
     seed: int = 0

@@ -94,10 +94,18 @@ def train(
     began = time.monotonic()
     final: dict[str, float] = {}
     step = start
+    board = _tensorboard(directory / "tensorboard")
     with (directory / METRICS).open("a", newline="") as handle:
         writer = csv.writer(handle)
         if start == 0:
             writer.writerow(["step", "name", "value"])
+
+        def log(values: dict[str, float]) -> None:
+            writer.writerows([step, k, f"{v:.6g}"] for k, v in values.items())
+            if board is not None:
+                for k, v in values.items():
+                    board.add_scalar(k, v, step)
+
         try:
             while step < steps:
                 for module in objective.modules().values():
@@ -106,14 +114,14 @@ def train(
                 step += 1
                 final.update(metrics)
                 if step % log_every == 0 or step == steps:
-                    writer.writerows([step, k, f"{v:.6g}"] for k, v in metrics.items())
+                    log(metrics)
                 if step % val_every == 0 or step == steps:
                     for module in objective.modules().values():
                         module.eval()
                     with torch.no_grad():
                         val = objective.validate()
                     final.update(val)
-                    writer.writerows([step, k, f"{v:.6g}"] for k, v in val.items())
+                    log(val)
                 if step % checkpoint_every == 0 and step < steps:
                     handle.flush()
                     _save_checkpoint(objective, ckpt_path, step, config)
@@ -126,9 +134,20 @@ def train(
                 f"interrupted at step {step} of {steps}",
                 hint="run the same command with --resume to continue",
             ) from None
+    if board is not None:
+        board.close()
     for module in objective.modules().values():
         module.eval()
     return RunResult(directory, step, final, start, time.monotonic() - began)
+
+
+def _tensorboard(directory: Path) -> Any:
+    """A SummaryWriter when tensorboard is installed, else None (CSV is always written)."""
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:
+        return None
+    return SummaryWriter(str(directory))
 
 
 def _save_checkpoint(objective: Objective, path: Path, step: int, config: dict[str, Any]) -> None:
@@ -208,6 +227,8 @@ def publish(
         for file, state in weights.items():
             torch.save({k: v.detach().cpu() for k, v in state.items()}, draft.dir / file)
         shutil.copy(result.run_dir / METRICS, draft.dir / METRICS)
+        if (result.run_dir / "tensorboard").is_dir():
+            shutil.copytree(result.run_dir / "tensorboard", draft.dir / "tensorboard")
         draft.config = config
         draft.parents = parents
         draft.metrics = metrics
