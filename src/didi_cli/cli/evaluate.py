@@ -80,8 +80,7 @@ def evaluate(
             env_id=result.notes.get("env") or artifact.manifest.info.get("env"),
             rollouts=result.rollouts or None,
             labels=labels,
-            title=f"{artifact.ref}: "
-            + ("closed-loop rollouts" if result.rollouts else "generated segments"),
+            title=f"{artifact.ref}: {result.notes['starts']}",
         )
         report = {"metrics": result.metrics, "per_skill": result.per_skill, "notes": result.notes}
         (draft.dir / "report.json").write_text(json.dumps(report, indent=2, sort_keys=True) + "\n")

@@ -139,6 +139,8 @@ def evaluate(
     if "discriminability" in want and k > 1:
         out["discriminability"] = round(M.heldout_accuracy(feats, skill_of, start_of), 6)
     if "in_distribution" in want:
+        out["roughness"] = round(M.roughness(segments[..., : skills.obs_dim], obs_std), 6)
+        out["data_roughness"] = round(M.roughness(real[..., : skills.obs_dim], obs_std), 6)
         _in_distribution(view, segments, rows, h, config.stride, rng, out)
     per_skill: list[dict[str, Any]] = [{"skill": i} for i in range(k)]
     labels = read_eval_labels(dataset.file("data.h5"))

@@ -39,6 +39,13 @@ def segment_features(
     return (seg[..., ::stride, :] / scale).reshape(*seg.shape[:-2], -1)
 
 
+def roughness(observations: npt.NDArray[np.floating], std: npt.NDArray[np.floating]) -> float:
+    """Mean absolute second difference of the states over time, in std units: how jagged
+    a trajectory is (0 for a straight line at constant speed)."""
+    obs = np.asarray(observations, dtype=np.float64) / np.where(np.asarray(std) > 1e-8, std, 1.0)
+    return float(np.abs(np.diff(obs, n=2, axis=-2)).mean())
+
+
 def diversity(features: F, rng: np.random.Generator, pairs: int = 200) -> float:
     """Mean L2 distance over random pairs (i != j) of all trajectories of all skills."""
     n = features.shape[0]

@@ -29,7 +29,7 @@ class PriorConfig(Config):
     predict: Literal["x0", "epsilon"] = "x0"
     ema_decay: float = Field(default=0.995, ge=0.0, lt=1.0)
     batch_size: int = Field(default=128, gt=0)
-    learning_rate: float = Field(default=2e-4, gt=0.0)
+    learning_rate: float = Field(default=1e-3, gt=0.0)  # val loss 0.0080 vs 0.0089 at 2e-4
     steps: int = Field(default=3000, gt=0)
     val_fraction: float = Field(default=0.1, ge=0.0, lt=1.0)
     val_every: int = Field(default=500, gt=0)
