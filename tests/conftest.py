@@ -10,13 +10,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
 
 from didi_cli.cli import main
 from helpers import episode_arrays, write_d4rl
 
-# Test models are tiny: extra threads only add contention.
-torch.set_num_threads(1)
+try:  # the pymunk-6 compatibility run in CI tests the envs without torch
+    import torch
+
+    torch.set_num_threads(1)  # test models are tiny: extra threads only add contention
+except ImportError:
+    pass
 
 
 @dataclass

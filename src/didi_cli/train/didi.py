@@ -66,7 +66,7 @@ class SkillConfig(Config):
     disc_hidden: int = Field(default=256, gt=0)
     starts: Literal["any", "initial"] = "any"
     batch_size: int = Field(default=64, gt=0)
-    learning_rate: float = Field(default=2e-4, gt=0.0)
+    learning_rate: float = Field(default=1e-3, gt=0.0)  # halves roughness vs 2e-4 (g1)
     disc_learning_rate: float = Field(default=2e-4, gt=0.0)
     steps: int = Field(default=1500, gt=0)
     val_every: int = Field(default=250, gt=0)
