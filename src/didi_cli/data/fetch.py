@@ -156,7 +156,9 @@ def _with_rewards(imported: Imported, env_id: str | None, log: Log) -> Episodes:
     episodes = imported.episodes
     if imported.has_rewards:
         return episodes
-    shape = _push_shape(env_id)
+    from didi_cli.envs import push_shape
+
+    shape = push_shape(env_id)
     if shape is None:
         imported.notes["rewards"] = "absent in the source; stored as zeros"
         log("note: the source has no rewards and no simulator to derive them; stored zeros")
@@ -177,23 +179,6 @@ def _with_rewards(imported: Imported, env_id: str | None, log: Log) -> Episodes:
     return replace(
         episodes, rewards=rewards, terminals=terminals, timeouts=episodes.timeouts & ~terminals
     )
-
-
-def _push_shape(env_id: str | None) -> str | None:
-    if not env_id:
-        return None
-    import gymnasium
-
-    import didi_cli.envs  # noqa: F401  (registers the didi ids)
-
-    try:
-        spec = gymnasium.spec(env_id)
-    except gymnasium.error.Error:
-        return None
-    if not str(spec.entry_point).startswith("didi_cli.envs"):
-        return None
-    shape = spec.kwargs.get("shape")
-    return str(shape) if shape else None
 
 
 def _generate(

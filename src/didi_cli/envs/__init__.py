@@ -33,6 +33,7 @@ __all__ = [
     "centre_of_mass",
     "coverage",
     "coverage_of_poses",
+    "push_shape",
     "register_envs",
     "reward_from_coverage",
     "shape_area",
@@ -45,6 +46,17 @@ PUSH_ENV_IDS: dict[str, str] = {
     "7": "didi/Push7-v0",
 }
 LEGACY_PUSHT_ID = "didi/PushT-legacy-v0"
+
+
+def push_shape(env_id: str | None) -> str | None:
+    """The block shape of a registered didi Push id ("T", "F", "7"), else None."""
+    if not env_id or env_id not in gym.registry:
+        return None
+    spec = gym.spec(env_id)
+    if not str(spec.entry_point).startswith("didi_cli.envs"):
+        return None
+    shape = spec.kwargs.get("shape")
+    return str(shape) if shape else None
 
 
 def register_envs() -> None:

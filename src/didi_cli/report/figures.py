@@ -9,16 +9,6 @@ import numpy as np
 import numpy.typing as npt
 
 
-def _push_shape(env_id: str | None) -> str | None:
-    if not env_id or not env_id.startswith("didi/Push"):
-        return None
-    import gymnasium as gym
-
-    import didi_cli.envs  # noqa: F401
-
-    return str(gym.spec(env_id).kwargs.get("shape", "T"))
-
-
 def skills_figure(
     path: Path,
     segments: npt.NDArray[np.floating],
@@ -40,7 +30,9 @@ def skills_figure(
     k = segments.shape[0]
     rows = 2 if rollouts else 1
     fig, axes = plt.subplots(rows, k, figsize=(3.0 * k, 3.2 * rows), squeeze=False)
-    shape = _push_shape(env_id)
+    from didi_cli.envs import push_shape
+
+    shape = push_shape(env_id)
     for i in range(k):
         colour = plt.get_cmap("tab10")(i % 10)
         panels = [("plans", list(segments[i]))]
