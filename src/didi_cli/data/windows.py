@@ -7,6 +7,7 @@ crosses an episode boundary.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import numpy.typing as npt
@@ -26,7 +27,7 @@ class Segments:
     starts: IntArray  # (S,) row index of each segment's first step
     episode_of: IntArray  # (S,) which episode each segment belongs to
 
-    @property
+    @cached_property
     def rows(self) -> npt.NDArray[np.float32]:
         """(N, obs_dim + act_dim): every transition as a segment row."""
         return np.concatenate([self.episodes.observations, self.episodes.actions], axis=1)
@@ -39,7 +40,10 @@ class Segments:
 
     def subset(self, episode_ids: IntArray) -> Segments:
         keep = np.isin(self.episode_of, episode_ids)
-        return Segments(self.episodes, self.horizon, self.starts[keep], self.episode_of[keep])
+        subset = Segments(self.episodes, self.horizon, self.starts[keep], self.episode_of[keep])
+        if "rows" in self.__dict__:  # share the concatenated rows instead of rebuilding them
+            subset.__dict__["rows"] = self.rows
+        return subset
 
 
 def make_segments(episodes: Episodes, horizon: int) -> Segments:

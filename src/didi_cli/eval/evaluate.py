@@ -13,7 +13,7 @@ from pydantic import Field
 from didi_cli.api import Skills
 from didi_cli.config import Config
 from didi_cli.data.episodes import read_eval_labels
-from didi_cli.data.windows import make_segments
+from didi_cli.data.windows import Segments, make_segments
 from didi_cli.errors import UsageError
 from didi_cli.eval import metrics as M
 from didi_cli.eval.rollout import Rollouts, can_simulate, rollout
@@ -108,8 +108,8 @@ def evaluate(
     m = len(start_rows)
     segments = np.stack([skills.plan_batch(starts, i) for i in range(k)])  # (K, M, H, D)
     obs_std = ep.observations.std(axis=0)
-    rows = np.concatenate([ep.observations, ep.actions], axis=1)
-    real = rows[start_rows[:, None] + np.arange(h)[None, :]]  # the data's own continuation
+    windows = make_segments(ep, h)  # every real segment, shared by the metrics below
+    real = windows.rows[start_rows[:, None] + np.arange(h)[None, :]]  # the data's continuation
     feats = M.displacement_features(
         segments[..., : skills.obs_dim], obs_std, config.stride
     ).reshape(k * m, -1)
@@ -141,7 +141,7 @@ def evaluate(
     if "in_distribution" in want:
         out["roughness"] = round(M.roughness(segments[..., : skills.obs_dim], obs_std), 6)
         out["data_roughness"] = round(M.roughness(real[..., : skills.obs_dim], obs_std), 6)
-        _in_distribution(view, segments, rows, h, config.stride, rng, out)
+        _in_distribution(view, windows, segments, config.stride, rng, out)
     per_skill: list[dict[str, Any]] = [{"skill": i} for i in range(k)]
     labels = read_eval_labels(dataset.file("data.h5"))
     if "modes" in want and labels is not None:
@@ -151,7 +151,7 @@ def evaluate(
             labels.names,
             feats,
             skill_of,
-            h,
+            windows,
             config,
             obs_std,
             out,
@@ -168,18 +168,16 @@ def evaluate(
 
 def _in_distribution(
     view: DatasetView,
+    seg: Segments,
     segments: np.ndarray,
-    rows: np.ndarray,
-    h: int,
     stride: int,
     rng: np.random.Generator,
     out: dict[str, float],
 ) -> None:
     """Mean distance to the nearest training segment, against the data's own held-out value."""
-    seg = make_segments(view.episodes, h)
     train = seg.subset(view.train_ids)
     held = seg.subset(view.val_ids) if len(view.val_ids) else train
-    std = rows.std(axis=0)
+    std = seg.rows.std(axis=0)
     ref_idx = rng.permutation(len(train.starts))[:20000]
     reference = M.segment_features(train.gather(ref_idx), std, stride)
     held_idx = rng.permutation(len(held.starts))[:1000]
@@ -198,7 +196,7 @@ def _modes(
     names: tuple[str, ...],
     feats: np.ndarray,
     skill_of: np.ndarray,
-    h: int,
+    seg: Segments,
     config: EvalConfig,
     obs_std: np.ndarray,
     out: dict[str, float],
@@ -206,7 +204,6 @@ def _modes(
     notes: dict[str, Any],
 ) -> None:
     """Evaluation only: the scripted strategy each skill's segments follow (k-NN on real ones)."""
-    seg = make_segments(view.episodes, h)
     ep = view.episodes
     if config.starts == "initial":
         first = np.isin(seg.starts, ep.episode_starts)
