@@ -13,7 +13,7 @@ x0-predicting prior the one-step SNR-weighted form is the paper's epsilon loss.
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Literal
 
 import numpy as np
 import torch
@@ -22,6 +22,7 @@ from pydantic import Field
 
 from didi_cli.config import Config
 from didi_cli.data.windows import make_segments
+from didi_cli.errors import UsageError
 from didi_cli.models.diffusion import DiffusionPrior
 from didi_cli.models.skills import Discriminator, RewardModel, SkillPolicy
 from didi_cli.store import Artifact, Parent, Store
@@ -34,7 +35,7 @@ from didi_cli.train.loop import (
     seed_everything,
     train,
 )
-from didi_cli.train.prior import SegmentBatches, load_prior, open_dataset
+from didi_cli.train.prior import DatasetView, SegmentBatches, load_prior, open_dataset
 
 POLICY_FILE = "policy.pt"
 DISCRIMINATOR_FILE = "discriminator.pt"
@@ -210,7 +211,7 @@ class DIDIObjective:
         }
 
 
-def _start_states(view: Any, ids: np.ndarray, starts: str) -> np.ndarray:
+def _start_states(view: DatasetView, ids: np.ndarray, starts: str) -> np.ndarray:
     episodes = view.episodes
     if starts == "initial":
         return episodes.observations[episodes.episode_starts[ids]]
@@ -232,8 +233,6 @@ def train_skills(
     progress: Progress | None = None,
 ) -> Artifact:
     """Trains K skills against a frozen prior and publishes ``skills/<name>``."""
-    from didi_cli.errors import UsageError
-
     if prior_artifact.manifest.kind != "prior":
         raise UsageError(
             f"{prior_artifact.ref} is a {prior_artifact.manifest.kind}, not a prior",

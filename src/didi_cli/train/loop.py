@@ -106,20 +106,19 @@ def train(
                 for k, v in values.items():
                     board.add_scalar(k, v, step)
 
+        _set_mode(objective, train=True)
         try:
             while step < steps:
-                for module in objective.modules().values():
-                    module.train()
                 metrics = objective.step()
                 step += 1
                 final.update(metrics)
                 if step % log_every == 0 or step == steps:
                     log(metrics)
                 if step % val_every == 0 or step == steps:
-                    for module in objective.modules().values():
-                        module.eval()
+                    _set_mode(objective, train=False)
                     with torch.no_grad():
                         val = objective.validate()
+                    _set_mode(objective, train=True)
                     final.update(val)
                     log(val)
                 if step % checkpoint_every == 0 and step < steps:
@@ -136,9 +135,13 @@ def train(
             ) from None
     if board is not None:
         board.close()
-    for module in objective.modules().values():
-        module.eval()
+    _set_mode(objective, train=False)
     return RunResult(directory, step, final, start, time.monotonic() - began)
+
+
+def _set_mode(objective: Objective, *, train: bool) -> None:
+    for module in objective.modules().values():
+        module.train(train)
 
 
 def _tensorboard(directory: Path) -> Any:

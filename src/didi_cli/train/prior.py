@@ -11,6 +11,7 @@ import torch
 
 from didi_cli.data.episodes import Episodes, read_episodes
 from didi_cli.data.windows import Segments, make_segments, split_episodes
+from didi_cli.errors import UsageError
 from didi_cli.models.diffusion import DiffusionPrior, PriorConfig
 from didi_cli.models.normalizer import Normalizer
 from didi_cli.store import Artifact, Parent, Store
@@ -114,8 +115,6 @@ class DatasetView:
 
 def open_dataset(artifact: Artifact, val_fraction: float, seed: int) -> DatasetView:
     if artifact.manifest.kind != "dataset":
-        from didi_cli.errors import UsageError
-
         raise UsageError(
             f"{artifact.ref} is a {artifact.manifest.kind}, not a dataset",
             hint="pass --dataset dataset/NAME",
