@@ -108,9 +108,8 @@ def test_chain_through_pipes_and_python_api(
     assert lib.act(np.stack([start, start]), skill=np.eye(3)[2]).shape == (2, 2)
     plan = lib.plan(start, skill=0)
     assert plan.shape == (8, 7)
-    np.testing.assert_allclose(
-        plan[0, :5], start, rtol=1e-5, atol=1e-3
-    )  # raw units, first state given
+    # raw units, and the first state of the plan is the given state
+    np.testing.assert_allclose(plan[0, :5], start, rtol=1e-5, atol=1e-3)
 
 
 def test_interrupted_run_resumes_to_the_same_weights(
@@ -118,18 +117,11 @@ def test_interrupted_run_resumes_to_the_same_weights(
 ) -> None:
     from didi_cli.train import loop
 
-    full = didi(
-        "train-skills",
-        "--prior",
-        prior,
-        "--name",
-        "full",
-        "--steps",
-        "10",
-        "--seed",
-        "3",
-        *TINY_SKILLS,
-    )
+    def train_skills(name: str, *extra: str) -> Result:
+        args = ("--prior", prior, "--name", name, "--steps", "10", "--seed", "3")
+        return didi("train-skills", *args, *extra, *TINY_SKILLS)
+
+    full = train_skills("full")
     assert full.code == 0, full.stderr
     calls = {"n": 0}
     original = loop.train
@@ -147,55 +139,21 @@ def test_interrupted_run_resumes_to_the_same_weights(
         return original(objective, **kwargs)  # type: ignore[arg-type]
 
     monkeypatch.setattr("didi_cli.train.didi.train", killed_at_7)
-    cut = didi(
-        "train-skills",
-        "--prior",
-        prior,
-        "--name",
-        "cut",
-        "--steps",
-        "10",
-        "--seed",
-        "3",
-        *TINY_SKILLS,
-    )
+    cut = train_skills("cut")
     assert cut.code == 130 and "--resume" in cut.stderr
     assert Store(store).versions("skills", "cut") == []  # nothing published
     monkeypatch.setattr("didi_cli.train.didi.train", original)
-    again = didi(
-        "train-skills",
-        "--prior",
-        prior,
-        "--name",
-        "cut",
-        "--steps",
-        "10",
-        "--seed",
-        "3",
-        *TINY_SKILLS,
-    )
+    again = train_skills("cut")
     assert again.code == 2 and "--resume" in again.stderr  # refuses to silently restart
-    resumed = didi(
-        "train-skills",
-        "--prior",
-        prior,
-        "--name",
-        "cut",
-        "--steps",
-        "10",
-        "--seed",
-        "3",
-        "--resume",
-        *TINY_SKILLS,
-    )
+    resumed = train_skills("cut", "--resume")
     assert resumed.code == 0, resumed.stderr
     st = Store(store)
     a = torch.load(st.resolve("skills/full").file("policy.pt"), weights_only=True)
     b = torch.load(st.resolve("skills/cut").file("policy.pt"), weights_only=True)
     for key in a:
         assert torch.equal(a[key], b[key]), key
-    curve_full = [r for r in read_metrics(st.resolve("skills/full").file("metrics.csv"))]
-    curve_cut = [r for r in read_metrics(st.resolve("skills/cut").file("metrics.csv"))]
+    curve_full = read_metrics(st.resolve("skills/full").file("metrics.csv"))
+    curve_cut = read_metrics(st.resolve("skills/cut").file("metrics.csv"))
     assert curve_full == curve_cut  # the curve continues, neither restarts nor repeats
     assert st.resolve("skills/cut").manifest.metrics["steps"] == 10
 
