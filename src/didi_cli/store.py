@@ -111,9 +111,10 @@ class Artifact:
             )
         return self.path / name
 
-    def manifest_sha256(self) -> str:
-        """The digest a child records for this parent (the manifest pins every file)."""
-        return sha256_file(self.path / MANIFEST)
+    def as_parent(self, role: str) -> Parent:
+        """How a child records this artifact: its reference and the digest of its manifest
+        (which pins every file)."""
+        return Parent(ref=self.ref, sha256=sha256_file(self.path / MANIFEST), role=role)
 
     def verify(self) -> None:
         """Raises StoreError when a file is missing or differs from its recorded digest."""

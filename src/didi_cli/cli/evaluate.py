@@ -48,7 +48,7 @@ def evaluate(
     json_: JsonOpt = False,
 ) -> None:
     """Measure skills: diversity, discriminability, in-distribution score, rollouts; draw them."""
-    from didi_cli.eval.evaluate import EvalConfig, parents_of
+    from didi_cli.eval.evaluate import EvalConfig
     from didi_cli.eval.evaluate import evaluate as run
     from didi_cli.eval.evaluate import export as write_export
     from didi_cli.report.figures import skills_figure
@@ -89,7 +89,7 @@ def evaluate(
             "skills": artifact.ref,
             "metric": sorted(metric or []),
         }
-        draft.parents = parents_of(artifact)
+        draft.parents = [artifact.as_parent("skills")]
         draft.metrics = result.metrics
         draft.info = {"per_skill": result.per_skill, **result.notes}
     assert draft.artifact is not None

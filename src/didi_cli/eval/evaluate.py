@@ -17,7 +17,7 @@ from didi_cli.data.windows import Segments, make_segments
 from didi_cli.errors import UsageError
 from didi_cli.eval import metrics as M
 from didi_cli.eval.rollout import Rollouts, can_simulate, rollout
-from didi_cli.store import Artifact, Parent, Store
+from didi_cli.store import Artifact, Store
 from didi_cli.train.prior import DatasetView, open_dataset
 
 METRICS = ("diversity", "multimodality", "discriminability", "in_distribution", "modes", "rollouts")
@@ -318,7 +318,3 @@ def export(
                 for key in ("observations", "actions", "rewards", "lengths", "success"):
                     s.create_dataset(key, data=getattr(r, key))
     tmp.replace(path)
-
-
-def parents_of(artifact: Artifact) -> list[Parent]:
-    return [Parent(ref=artifact.ref, sha256=artifact.manifest_sha256(), role="skills")]

@@ -25,7 +25,7 @@ from didi_cli.data.windows import make_segments
 from didi_cli.errors import UsageError
 from didi_cli.models.diffusion import DiffusionPrior
 from didi_cli.models.skills import Discriminator, RewardModel, SkillPolicy
-from didi_cli.store import Artifact, Parent, Store
+from didi_cli.store import Artifact, Store
 from didi_cli.train.loop import (
     Progress,
     load_weights,
@@ -308,8 +308,8 @@ def train_skills(
     metrics = {k: round(v, 6) for k, v in result.final.items()}
     metrics["steps"] = float(result.steps)
     parents = [
-        Parent(ref=prior_artifact.ref, sha256=prior_artifact.manifest_sha256(), role="prior"),
-        Parent(ref=dataset.ref, sha256=dataset.manifest_sha256(), role="dataset"),
+        prior_artifact.as_parent("prior"),
+        dataset.as_parent("dataset"),
     ]
     return publish(
         store,

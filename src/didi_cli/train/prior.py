@@ -14,7 +14,7 @@ from didi_cli.data.windows import Segments, make_segments, split_episodes
 from didi_cli.errors import UsageError
 from didi_cli.models.diffusion import DiffusionPrior, PriorConfig
 from didi_cli.models.normalizer import Normalizer
-from didi_cli.store import Artifact, Parent, Store
+from didi_cli.store import Artifact, Store
 from didi_cli.train.loop import (
     Progress,
     load_weights,
@@ -180,7 +180,7 @@ def train_prior(
         result,
         weights={MODEL_FILE: objective.ema.state_dict()},
         config=run_config,
-        parents=[Parent(ref=dataset.ref, sha256=dataset.manifest_sha256(), role="dataset")],
+        parents=[dataset.as_parent("dataset")],
         metrics=metrics,
         info={"env": view.env_id, "train_segments": len(train_segments.starts)},
     )
