@@ -97,7 +97,7 @@ def _fetch_to_part(url: str, part: Path, *, from_hint: str, progress: Progress |
         if exc.code == 416 and have:
             return  # the part already holds the whole file; the checksum decides
         raise NetworkError(f"{url} answered HTTP {exc.code} {exc.reason}", hint=from_hint) from None
-    except (urllib.error.URLError, TimeoutError, OSError) as exc:
+    except OSError as exc:  # URLError, timeouts and refused connections are all OSError
         reason = getattr(exc, "reason", exc)
         raise NetworkError(f"cannot reach {_host(url)} ({reason})", hint=from_hint) from None
     with response:
@@ -113,7 +113,7 @@ def _fetch_to_part(url: str, part: Path, *, from_hint: str, progress: Progress |
                     done += len(block)
                     if progress:
                         progress(done, total)
-        except (http.client.IncompleteRead, TimeoutError, ConnectionError, OSError) as exc:
+        except (http.client.IncompleteRead, OSError) as exc:
             raise NetworkError(
                 f"download of {url} was cut after {done} bytes ({type(exc).__name__})",
                 hint="run the command again to resume, or " + from_hint,
