@@ -68,6 +68,20 @@ class _ResBlock(nn.Module):
         return self.second(h) + self.skip(x)
 
 
+class _Upsample(nn.Sequential):
+    """Doubles the horizon by repeating each step, then mixes neighbours with a conv.
+
+    A stride-2 transposed convolution here leaves a period-2 checkerboard in the output
+    (measured: lag-1 correlation of second differences -0.9 in distilled segments), which
+    the skill policy, whose input has no temporal detail to hide it, passes straight on.
+    """
+
+    def __init__(self, channels: int) -> None:
+        super().__init__(
+            nn.Upsample(scale_factor=2, mode="nearest"), nn.Conv1d(channels, channels, 3, padding=1)
+        )
+
+
 class TemporalUNet(nn.Module):
     """A 1-D U-Net over the horizon, conditioned on one embedding vector per sample.
 
@@ -119,7 +133,7 @@ class TemporalUNet(nn.Module):
                     [
                         _ResBlock(cout * 2, cin, cond_dim, kernel),
                         _ResBlock(cin, cin, cond_dim, kernel),
-                        nn.ConvTranspose1d(cin, cin, 4, stride=2, padding=1),
+                        _Upsample(cin),
                     ]
                 )
             )
