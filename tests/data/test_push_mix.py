@@ -56,7 +56,7 @@ def test_config_is_strict_and_frozen() -> None:
     with pytest.raises(ValidationError, match="low <= high"):
         PushMixConfig(push_speed=(4.0, 2.0))
     config = PushMixConfig()
-    assert (config.shape, config.episodes, config.seed) == ("T", 200, 0)
+    assert (config.shape, config.episodes, config.seed) == ("T", 800, 0)
     with pytest.raises(ValidationError):
         config.seed = 1
 

@@ -1,8 +1,11 @@
 """Label-free Push data that mixes several scripted pushing strategies.
 
 Every episode starts from one shared distribution (block centred near the middle of the
-workspace at a random angle, agent anywhere clear of it), so each strategy is possible
-from each start state and a start state alone never reveals the strategy. The strategies
+workspace at a random angle, agent at a random bearing just outside the circle it walks
+round), so each strategy is possible from each start state and a start state alone never
+reveals the strategy. Starting close and walking fast makes the strategies part within
+the first 20-30 steps; an agent started anywhere in the workspace can spend 60 steps
+walking before its strategy shows, longer than a training segment. The strategies
 push the block a fixed way across the workspace (left, right, up, down; "up" is -y, the
 top of a rendered frame): the agent walks round a safe circle about the block's centre
 of mass to the far side, then pushes through the centre of mass, steering back onto the
@@ -39,8 +42,6 @@ STRATEGIES: tuple[tuple[str, tuple[float, float]], ...] = (
 STRATEGY_NAMES: tuple[str, ...] = tuple(name for name, _ in STRATEGIES)
 
 _CENTRE = WORKSPACE_SIZE / 2
-_AGENT_START_LOW, _AGENT_START_HIGH = 40.0, WORKSPACE_SIZE - 40.0
-_START_CLEARANCE = 10.0  # gap between the agent's circle and the block at the start
 _SAFE_MARGIN = 12.0  # gap kept between the agent's circle and the block while walking round
 _LINE_GAIN = 0.01  # heading correction per pixel of drift off the intended line
 _LATERAL_GAIN = 0.35  # fraction of the pusher's offset from the centre-of-mass line removed
@@ -53,12 +54,13 @@ class PushMixConfig(Config):
     """Settings of the push-mix generator; distances in workspace pixels, speeds per step."""
 
     shape: Literal["T", "F", "7"] = "T"
-    episodes: int = Field(default=200, gt=0)
+    episodes: int = Field(default=800, gt=0)
     seed: int = 0
     start_jitter: float = Field(default=25.0, ge=0.0, le=60.0)
+    start_gap: Range = (0.0, 40.0)
     push_distance: Range = (110.0, 150.0)
     push_speed: Range = (2.0, 3.5)
-    transit_speed: Range = (4.0, 7.0)
+    transit_speed: Range = (10.0, 14.0)
     safe_radius_extra: Range = (0.0, 10.0)
     direction_jitter_deg: float = Field(default=8.0, ge=0.0, le=30.0)
     action_noise: float = Field(default=1.0, ge=0.0, le=10.0)
@@ -66,7 +68,13 @@ class PushMixConfig(Config):
 
     @model_validator(mode="after")
     def _ranges_ordered(self) -> Self:
-        for name in ("push_distance", "push_speed", "transit_speed", "safe_radius_extra"):
+        for name in (
+            "start_gap",
+            "push_distance",
+            "push_speed",
+            "transit_speed",
+            "safe_radius_extra",
+        ):
             low, high = getattr(self, name)
             if not 0.0 <= low <= high:
                 raise ValueError(f"{name} must be (low, high) with 0 <= low <= high")
@@ -104,7 +112,7 @@ def generate_push_mix(
     labels: list[npt.NDArray[np.int64]] = []
     for i in range(config.episodes):
         rng = np.random.default_rng(seeds[i + 1])
-        start = sample_start(config.shape, rng, config.start_jitter)
+        start = sample_start(config.shape, rng, config.start_jitter, config.start_gap)
         record = run_episode(env, int(modes[i]), start, rng, config)
         observations.append(record.observations)
         actions.append(record.actions)
@@ -118,20 +126,26 @@ def generate_push_mix(
     return episodes, EvalLabels(mode=np.concatenate(labels), names=STRATEGY_NAMES)
 
 
-def sample_start(shape: str, rng: np.random.Generator, jitter: float) -> F64Array:
+def sample_start(
+    shape: str, rng: np.random.Generator, jitter: float, gap: Range = (0.0, 40.0)
+) -> F64Array:
     """A start state shared by all strategies: (5,) [agent_x, agent_y, block_x, block_y, angle].
 
-    The block's centre of mass lies within jitter of the workspace centre.
+    The block's centre of mass lies within jitter of the workspace centre; the agent sits
+    at a uniform bearing, gap pixels outside the smallest circle it walks round.
     """
-    outline = shape_outline(shape)
-    while True:
-        angle = float(rng.uniform(-math.pi, math.pi))
-        com = _CENTRE + rng.uniform(-jitter, jitter, size=2)
-        origin = com - _rotate(np.asarray(centre_of_mass(shape)), angle)
-        agent = rng.uniform(_AGENT_START_LOW, _AGENT_START_HIGH, size=2)
-        verts = _rotate_many(outline, angle) + origin
-        if _distance_to_polygon(agent, verts) >= AGENT_RADIUS + _START_CLEARANCE:
-            return np.array([agent[0], agent[1], origin[0], origin[1], angle])
+    angle = float(rng.uniform(-math.pi, math.pi))
+    com = _CENTRE + rng.uniform(-jitter, jitter, size=2)
+    origin = com - _rotate(np.asarray(centre_of_mass(shape)), angle)
+    bearing = float(rng.uniform(-math.pi, math.pi))
+    distance = _reach(shape) + AGENT_RADIUS + _SAFE_MARGIN + rng.uniform(*gap)
+    agent = com + distance * np.array([math.cos(bearing), math.sin(bearing)])
+    return np.array([agent[0], agent[1], origin[0], origin[1], angle])
+
+
+def _reach(shape: str) -> float:
+    """Distance from the shape's centre of mass to its farthest vertex."""
+    return float(np.max(np.linalg.norm(shape_outline(shape) - centre_of_mass(shape), axis=1)))
 
 
 def run_episode(
@@ -150,8 +164,9 @@ def run_episode(
     push_distance = rng.uniform(*config.push_distance)
     push_speed = rng.uniform(*config.push_speed)
     transit_speed = rng.uniform(*config.transit_speed)
-    reach = float(np.max(np.linalg.norm(shape_outline(shape) - centre_of_mass(shape), axis=1)))
-    safe_radius = reach + AGENT_RADIUS + _SAFE_MARGIN + rng.uniform(*config.safe_radius_extra)
+    safe_radius = (
+        _reach(shape) + AGENT_RADIUS + _SAFE_MARGIN + rng.uniform(*config.safe_radius_extra)
+    )
     com_local = np.asarray(centre_of_mass(shape))
 
     obs, _ = env.reset(options={"state": start})
@@ -225,11 +240,6 @@ def _rotate(v: F64Array, angle: float) -> F64Array:
     return np.array([c * v[0] - s * v[1], s * v[0] + c * v[1]])
 
 
-def _rotate_many(v: F64Array, angle: float) -> F64Array:
-    c, s = math.cos(angle), math.sin(angle)
-    return np.asarray(v @ np.array([[c, s], [-s, c]]), dtype=np.float64)
-
-
 def _unit(v: F64Array) -> F64Array:
     norm = float(np.linalg.norm(v))
     return v / norm if norm > 0 else v
@@ -243,17 +253,3 @@ def _segment_hits_disk(a: F64Array, b: F64Array, centre: F64Array, radius: float
     ab = b - a
     t = float(np.clip((centre - a) @ ab / max(float(ab @ ab), 1e-12), 0.0, 1.0))
     return float(np.linalg.norm(a + t * ab - centre)) < radius
-
-
-def _distance_to_polygon(point: F64Array, verts: F64Array) -> float:
-    """Distance from point to a simple polygon (0 inside), polygon given as (K, 2)."""
-    a, b = verts, np.roll(verts, -1, axis=0)
-    ab = b - a
-    t = np.clip(np.einsum("ij,ij->i", point - a, ab) / np.einsum("ij,ij->i", ab, ab), 0, 1)
-    edge = float(np.min(np.linalg.norm(a + t[:, None] * ab - point, axis=1)))
-    # Even-odd rule: a ray to +x crosses the boundary an odd number of times from inside.
-    crosses = (a[:, 1] > point[1]) != (b[:, 1] > point[1])
-    with np.errstate(divide="ignore", invalid="ignore"):
-        x_cross = a[:, 0] + (point[1] - a[:, 1]) * ab[:, 0] / ab[:, 1]
-    inside = int(np.count_nonzero(crosses & (x_cross > point[0]))) % 2 == 1
-    return 0.0 if inside else edge
