@@ -141,7 +141,7 @@ def evaluate(
     if "in_distribution" in want:
         out["roughness"] = round(M.roughness(segments[..., : skills.obs_dim], obs_std), 6)
         out["data_roughness"] = round(M.roughness(real[..., : skills.obs_dim], obs_std), 6)
-        _in_distribution(view, windows, segments, config.stride, rng, out)
+        _in_distribution(view, windows, segments, real, start_rows, config.stride, rng, out)
     per_skill: list[dict[str, Any]] = [{"skill": i} for i in range(k)]
     labels = read_eval_labels(dataset.file("data.h5"))
     if "modes" in want and labels is not None:
@@ -170,18 +170,26 @@ def _in_distribution(
     view: DatasetView,
     seg: Segments,
     segments: np.ndarray,
+    real: np.ndarray,
+    start_rows: np.ndarray,
     stride: int,
     rng: np.random.Generator,
     out: dict[str, float],
 ) -> None:
-    """Mean distance to the nearest training segment, against the data's own held-out value."""
-    train = seg.subset(view.train_ids)
-    held = seg.subset(view.val_ids) if len(view.val_ids) else train
+    """Mean distance to the nearest reference segment, generated against real.
+
+    Both sides start from the same states: the generated segments and the data's own
+    continuations of those states (``real``). The reference is every training episode
+    that holds none of these start states, so no real continuation is its own neighbour.
+    """
+    ep = view.episodes
+    start_episodes = np.searchsorted(ep.episode_starts, start_rows, side="right") - 1
+    reference_ids = np.setdiff1d(view.train_ids, start_episodes)
+    train = seg.subset(reference_ids)
     std = seg.rows.std(axis=0)
     ref_idx = rng.permutation(len(train.starts))[:20000]
     reference = M.segment_features(train.gather(ref_idx), std, stride)
-    held_idx = rng.permutation(len(held.starts))[:1000]
-    own = M.nearest_distance(M.segment_features(held.gather(held_idx), std, stride), reference)
+    own = M.nearest_distance(M.segment_features(real, std, stride), reference)
     gen = M.nearest_distance(
         M.segment_features(segments.reshape(-1, *segments.shape[2:]), std, stride), reference
     )
