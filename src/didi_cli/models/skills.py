@@ -69,27 +69,32 @@ class SkillPolicy(nn.Module):
 
 
 def displacement_features(segment: torch.Tensor, obs_dim: int) -> torch.Tensor:
-    """(B, H, D) normalised -> (B, (H-1) * obs_dim): each later state minus the first.
-
-    The discriminator sees what a segment does from its start, not where it starts: all
-    skills share the start state, so it carries no information about z.
-    """
+    """(B, H, D) normalised -> (B, (H-1) * obs_dim): each later state minus the first."""
     obs = segment[:, :, :obs_dim]
     return (obs[:, 1:] - obs[:, :1]).flatten(1)
 
 
 class Discriminator(nn.Module):
-    """q(z | tau): K logits from the displacement features of a segment."""
+    """q(z | tau): K logits from the displacement of a segment's states from its first.
 
-    def __init__(self, obs_dim: int, horizon: int, num_skills: int, hidden: int) -> None:
+    With ``with_start`` the first state is an input too (never noised): the same
+    displacement can mean different behaviours from different states (walking clockwise
+    round a block is a push to the left from one side, to the right from the other).
+    """
+
+    def __init__(
+        self, obs_dim: int, horizon: int, num_skills: int, hidden: int, with_start: bool = False
+    ) -> None:
         super().__init__()
-        self.obs_dim = obs_dim
-        self.net = mlp((horizon - 1) * obs_dim, hidden, num_skills)
+        self.obs_dim, self.with_start = obs_dim, with_start
+        self.net = mlp((horizon - 1 + int(with_start)) * obs_dim, hidden, num_skills)
 
     def forward(self, segment: torch.Tensor, noise: float = 0.0) -> torch.Tensor:
         features = displacement_features(segment, self.obs_dim)
         if noise > 0:
             features = features + noise * torch.randn_like(features)
+        if self.with_start:
+            features = torch.cat([segment[:, 0, : self.obs_dim], features], dim=-1)
         return self.net(features)
 
 

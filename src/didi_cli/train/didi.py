@@ -9,6 +9,12 @@ n, denoise it with the frozen prior (``prior_target``: DDIM down to a clean segm
 the one-step x0 estimate as in the authors' code), and regress the policy output onto
 the detached result, weighted equally per n or by SNR_n (``prior_weighting``). For an
 x0-predicting prior the one-step SNR-weighted form is the paper's epsilon loss.
+
+``prior_target = "nearest-sample"`` regresses instead onto the nearest of
+``bank_samples`` segments sampled from the prior at the same start state (a bank drawn
+once, before training, for ``bank_states`` start states). Local denoising only keeps a
+segment near the data; the nearest whole sample also pulls each skill onto one of the
+prior's modes rather than between them.
 """
 
 from __future__ import annotations
@@ -45,10 +51,11 @@ REWARD_FILE = "reward.pt"
 class SkillConfig(Config):
     """Hyperparameters of ``didi train-skills`` (``--set`` keys).
 
-    Defaults are the best of the runs in results/tuning.md (push-t-mix, K = 4): a strong
-    prior weight with low noise levels keeps segments near the data; disc_noise 0.3 makes
-    skills differ by more than a trace (0.1 was satisfied by tiny differences, 1.0 pushed
-    segments far from the data).
+    Defaults are the best of the runs in results/tuning.md (push-t-mix, K = 4): the
+    nearest-sample target keeps segments nearer the data than local denoising (in-
+    distribution ratio 1.31 against 1.51) and more discriminable (0.98 against 0.88);
+    disc_noise 0.3 makes skills differ by more than a trace (1.0 lets them collapse onto
+    one sample, 0.6 drifts further from the data).
     """
 
     skills: int = Field(default=4, ge=1)
@@ -57,14 +64,18 @@ class SkillConfig(Config):
     diversity_weight: float = Field(default=1.0, ge=0.0)
     prior_weight: float = Field(default=50.0, ge=0.0)
     reward_weight: float = Field(default=0.0, ge=0.0)
-    prior_target: Literal["ddim", "one-step"] = "ddim"
+    prior_target: Literal["ddim", "one-step", "nearest-sample"] = "nearest-sample"
     target_steps: int = Field(default=2, ge=1)
+    bank_states: int = Field(default=2048, gt=0)
+    bank_samples: int = Field(default=8, gt=1)
+    bank_steps: int = Field(default=10, gt=0)
     noise_low: float = Field(default=0.05, ge=0.0, le=1.0)
     noise_high: float = Field(default=0.3, ge=0.0, le=1.0)
     prior_weighting: Literal["equal", "snr"] = "equal"
     random_start_prob: float = Field(default=0.0, ge=0.0, le=1.0)
     disc_noise: float = Field(default=0.3, ge=0.0)
     disc_hidden: int = Field(default=256, gt=0)
+    disc_start: bool = False  # the discriminator also sees the segment's first state
     starts: Literal["any", "initial"] = "any"
     batch_size: int = Field(default=64, gt=0)
     learning_rate: float = Field(default=1e-3, gt=0.0)  # halves roughness vs 2e-4 (g1)
@@ -94,12 +105,34 @@ class DIDIObjective:
             reward,
             config,
         )
-        self.starts, self.val_starts, self.reward_batches = starts, val_starts, reward_batches
+        self.reward_batches = reward_batches
+        self.bank: torch.Tensor | None = None
+        self.val_bank: torch.Tensor | None = None
+        if config.prior_target == "nearest-sample":
+            # the policy trains on the bank's start states only, each with its samples
+            starts, self.bank = self._sample_bank(starts, config.bank_states, config.seed)
+            val_starts, self.val_bank = self._sample_bank(val_starts, 256, config.seed + 1)
+        self.starts, self.val_starts = starts, val_starts
         self.policy_opt = torch.optim.Adam(policy.parameters(), lr=config.learning_rate)
         self.disc_opt = torch.optim.Adam(disc.parameters(), lr=config.disc_learning_rate)
         self.reward_opt = (
             torch.optim.Adam(reward.parameters(), lr=1e-3) if reward is not None else None
         )
+
+    @torch.no_grad()
+    def _sample_bank(
+        self, starts: torch.Tensor, count: int, seed: int
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """(count start states, (count, S, H, D) prior samples), the same for the same seed,
+        so a resumed run regenerates the bank it started with."""
+        c = self.config
+        with torch.random.fork_rng(devices=[starts.device] if starts.is_cuda else []):
+            torch.manual_seed(seed)
+            chosen = starts[torch.randperm(starts.shape[0], device=starts.device)[:count]]
+            repeated = chosen.repeat_interleave(c.bank_samples, dim=0)
+            samples = [self.prior.sample(part, c.bank_steps) for part in repeated.split(1024)]
+        bank = torch.cat(samples).reshape(len(chosen), c.bank_samples, *samples[0].shape[1:])
+        return chosen, bank
 
     def modules(self) -> dict[str, torch.nn.Module]:
         mods: dict[str, torch.nn.Module] = {"policy": self.policy, "discriminator": self.disc}
@@ -116,17 +149,26 @@ class DIDIObjective:
             opts["reward"] = self.reward_opt
         return opts
 
-    def _batch(self, starts: torch.Tensor, size: int) -> tuple[torch.Tensor, torch.Tensor]:
+    def _batch(
+        self, starts: torch.Tensor, size: int
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         idx = torch.randint(0, starts.shape[0], (size,), device=starts.device)
         z = torch.randint(0, self.config.skills, (size,), device=starts.device)
-        return starts[idx], z
+        return starts[idx], z, idx
 
     def prior_target(
-        self, segment: torch.Tensor, state: torch.Tensor
+        self, segment: torch.Tensor, state: torch.Tensor, bank: torch.Tensor | None = None
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """(detached target segment, per-sample weight) for the prior regulariser."""
+        """(detached target segment, per-sample weight) for the prior regulariser.
+
+        bank: (B, S, H, D) prior samples at each row's start state, for "nearest-sample".
+        """
         c, prior = self.config, self.prior
         b, big_n = segment.shape[0], prior.num_steps
+        if bank is not None:
+            dist = ((bank - segment.detach()[:, None]) ** 2).sum(dim=(2, 3))
+            nearest = bank[torch.arange(b, device=bank.device), dist.argmin(dim=1)]
+            return nearest, torch.ones(b, device=segment.device)
         low = int(c.noise_low * (big_n - 1))
         high = max(int(c.noise_high * (big_n - 1)), low + 1)
         n = torch.randint(low, high, (b,), device=segment.device)
@@ -150,12 +192,12 @@ class DIDIObjective:
         return target, weight
 
     def _losses(
-        self, state: torch.Tensor, z: torch.Tensor
+        self, state: torch.Tensor, z: torch.Tensor, bank: torch.Tensor | None
     ) -> tuple[torch.Tensor, dict[str, torch.Tensor], torch.Tensor]:
         c = self.config
         onehot = F.one_hot(z, c.skills).float()
         segment = self.policy(state, onehot)
-        target, weight = self.prior_target(segment, state)
+        target, weight = self.prior_target(segment, state, bank)
         err = ((segment - target) ** 2)[:, 1:].mean(dim=(1, 2))  # row 0's state is given
         prior_loss = (weight * err).mean()
         logits = self.disc(segment, noise=c.disc_noise)
@@ -171,8 +213,9 @@ class DIDIObjective:
 
     def step(self) -> dict[str, float]:
         c = self.config
-        state, z = self._batch(self.starts, c.batch_size)
-        total, parts, segment = self._losses(state, z)
+        state, z, idx = self._batch(self.starts, c.batch_size)
+        bank = self.bank[idx] if self.bank is not None else None
+        total, parts, segment = self._losses(state, z, bank)
         self.policy_opt.zero_grad(set_to_none=True)
         total.backward()
         self.policy_opt.step()
@@ -200,8 +243,9 @@ class DIDIObjective:
     def validate(self) -> dict[str, float]:
         state = torch.get_rng_state()
         torch.manual_seed(4321)
-        s, z = self._batch(self.val_starts, 512)
-        _, parts, segment = self._losses(s, z)
+        s, z, idx = self._batch(self.val_starts, 512)
+        bank = self.val_bank[idx] if self.val_bank is not None else None
+        _, parts, segment = self._losses(s, z, bank)
         acc = (self.disc(segment).argmax(-1) == z).float().mean()
         torch.set_rng_state(state)
         return {
@@ -255,7 +299,9 @@ def train_skills(
         dim_mults=config.dim_mults,
     )
     policy.normalizer.load_state_dict(prior.normalizer.state_dict())
-    disc = Discriminator(obs_dim, horizon, config.skills, config.disc_hidden)
+    disc = Discriminator(
+        obs_dim, horizon, config.skills, config.disc_hidden, with_start=config.disc_start
+    )
     reward = (
         RewardModel(horizon, obs_dim + act_dim, config.disc_hidden)
         if config.reward_weight > 0

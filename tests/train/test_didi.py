@@ -1,0 +1,59 @@
+"""The DIDI objective's prior targets, on tiny untrained networks."""
+
+from __future__ import annotations
+
+import torch
+
+from didi_cli.models.diffusion import DiffusionPrior, PriorConfig
+from didi_cli.models.skills import Discriminator, SkillPolicy
+from didi_cli.train.didi import DIDIObjective, SkillConfig
+
+OBS, ACT, H = 5, 2, 8
+
+
+def objective(**settings: object) -> DIDIObjective:
+    torch.manual_seed(0)
+    prior = DiffusionPrior(
+        OBS, ACT, PriorConfig(horizon=H, channels=8, dim_mults=(1, 2), diffusion_steps=10)
+    ).requires_grad_(False)
+    config = SkillConfig.model_validate(
+        {"skills": 3, "channels": 8, "dim_mults": (1, 2), **settings}
+    )
+    policy = SkillPolicy(OBS, ACT, num_skills=3, horizon=H, channels=8, dim_mults=(1, 2))
+    disc = Discriminator(OBS, H, 3, 16)
+    starts = torch.rand(20, OBS) * 2 - 1
+    return DIDIObjective(prior, policy, disc, None, starts, starts[:6], None, config)
+
+
+def test_nearest_sample_bank_is_drawn_once_per_seed_from_the_given_starts() -> None:
+    settings = {"prior_target": "nearest-sample", "bank_states": 4, "bank_samples": 3}
+    first, again = objective(**settings), objective(**settings)
+    assert first.bank is not None and first.bank.shape == (4, 3, H, OBS + ACT)
+    torch.testing.assert_close(first.bank, again.bank)
+    torch.testing.assert_close(first.starts, again.starts)
+    # every bank sample starts from its own start state, which comes from the pool
+    torch.testing.assert_close(first.bank[:, :, 0, :OBS], first.starts[:, None].expand(4, 3, OBS))
+    assert first.val_bank is not None and first.val_bank.shape[:2] == (6, 3)
+    # samples differ: the bank holds several behaviours per state, not one repeated
+    assert (first.bank[:, 0] - first.bank[:, 1]).abs().max() > 1e-3
+
+
+def test_nearest_sample_target_is_the_closest_bank_sample() -> None:
+    obj = objective(prior_target="nearest-sample", bank_states=4, bank_samples=3)
+    assert obj.bank is not None
+    bank = obj.bank
+    pick = torch.tensor([2, 0, 1, 2])
+    segment = bank[torch.arange(4), pick] + 0.01 * torch.randn(4, H, OBS + ACT)
+    target, weight = obj.prior_target(segment, obj.starts, bank)
+    torch.testing.assert_close(target, bank[torch.arange(4), pick])
+    torch.testing.assert_close(weight, torch.ones(4))
+
+
+def test_ddim_target_keeps_the_state_and_moves_the_rest() -> None:
+    obj = objective(prior_target="ddim", target_steps=2)
+    assert obj.bank is None
+    state = obj.starts[:4]
+    segment = torch.randn(4, H, OBS + ACT)
+    target, _ = obj.prior_target(segment, state)
+    torch.testing.assert_close(target[:, 0, :OBS], state)
+    assert not torch.allclose(target[:, 1:], segment[:, 1:])
