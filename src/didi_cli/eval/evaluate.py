@@ -232,9 +232,19 @@ def _modes(
             covered.add(best)
     n_modes = len(names) or int(mode.max()) + 1
     out["mode_coverage"] = round(len(covered) / n_modes, 6)
+    # the same question asked at each start state: how many strategies do the K skills
+    # between them follow from here (a skill may follow different ones from different states)
+    per_start = predicted.reshape(len(per_skill), -1)
+    distinct = [len(set(per_start[:, j].tolist())) for j in range(per_start.shape[1])]
+    out["mode_coverage_per_start"] = round(
+        float(np.mean(distinct)) / min(n_modes, len(per_skill)), 6
+    )
     out["mode_purity"] = round(float(np.mean([p["mode_purity"] for p in per_skill])), 6)
     notes["modes"] = (
-        "judged by a 5-NN classifier on real segments labelled with infos/mode (evaluation only)"
+        "judged by a 5-NN classifier on real segments labelled with infos/mode (evaluation"
+        " only); mode_coverage: strategies some skill follows from at least half the start"
+        " states; mode_coverage_per_start: distinct strategies the skills follow from one"
+        " start state, averaged, over min(K, strategies)"
     )
 
 

@@ -29,7 +29,9 @@ def skills_figure(
 
     k = segments.shape[0]
     rows = 2 if rollouts else 1
-    fig, axes = plt.subplots(rows, k, figsize=(3.0 * k, 3.2 * rows), squeeze=False)
+    fig, axes = plt.subplots(
+        rows, k, figsize=(3.0 * k, 3.3 * rows), squeeze=False, layout="constrained"
+    )
     from didi_cli.envs import push_shape
 
     shape = push_shape(env_id)
@@ -48,7 +50,6 @@ def skills_figure(
             ax.set_title(f"{name} ({kind})", fontsize=8)
     if title:
         fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=90)
     plt.close(fig)
