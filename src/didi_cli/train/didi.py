@@ -32,6 +32,7 @@ from didi_cli.errors import UsageError
 from didi_cli.models.diffusion import DiffusionPrior
 from didi_cli.models.skills import Discriminator, RewardModel, SkillPolicy
 from didi_cli.store import Artifact, Store
+from didi_cli.train.baselines import ImitationObjective, assign, segment_clusters
 from didi_cli.train.loop import (
     Progress,
     load_weights,
@@ -58,6 +59,7 @@ class SkillConfig(Config):
     one sample, 0.6 drifts further from the data).
     """
 
+    method: Literal["didi", "kmeans-di", "single"] = "didi"
     skills: int = Field(default=4, ge=1)
     channels: int = Field(default=32, gt=0)
     dim_mults: tuple[int, ...] = (1, 2, 4)
@@ -198,7 +200,8 @@ class DIDIObjective:
         onehot = F.one_hot(z, c.skills).float()
         segment = self.policy(state, onehot)
         target, weight = self.prior_target(segment, state, bank)
-        err = ((segment - target) ** 2)[:, 1:].mean(dim=(1, 2))  # row 0's state is given
+        # row 0 state is the given state in both; its action is the one executed
+        err = ((segment - target) ** 2).mean(dim=(1, 2))
         prior_loss = (weight * err).mean()
         logits = self.disc(segment, noise=c.disc_noise)
         # diversity = log q(z|tau) - log p(z) with a uniform p(z)
@@ -282,7 +285,8 @@ def train_skills(
             f"{prior_artifact.ref} is a {prior_artifact.manifest.kind}, not a prior",
             hint="pass --prior prior/NAME",
         )
-    name = name or prior_artifact.manifest.name
+    suffix = "" if config.method == "didi" else f"-{config.method}"
+    name = name or prior_artifact.manifest.name + suffix
     dev = resolve_device(device)
     seed_everything(config.seed)
     prior = load_prior(prior_artifact).to(dev).requires_grad_(False)
@@ -290,6 +294,8 @@ def train_skills(
     dataset = store.resolve(str(pc["dataset"]))
     view = open_dataset(dataset, float(pc["val_fraction"]), int(pc["seed"]))
     obs_dim, act_dim, horizon = prior.obs_dim, prior.act_dim, prior.config.horizon
+    if config.method == "single":
+        config = config.model_copy(update={"skills": 1})
     policy = SkillPolicy(
         obs_dim,
         act_dim,
@@ -299,35 +305,12 @@ def train_skills(
         dim_mults=config.dim_mults,
     )
     policy.normalizer.load_state_dict(prior.normalizer.state_dict())
-    disc = Discriminator(
-        obs_dim, horizon, config.skills, config.disc_hidden, with_start=config.disc_start
-    )
-    reward = (
-        RewardModel(horizon, obs_dim + act_dim, config.disc_hidden)
-        if config.reward_weight > 0
-        else None
-    )
-    policy.to(dev), disc.to(dev)
-    if reward is not None:
-        reward.to(dev)
-
-    def norm_states(raw: np.ndarray) -> torch.Tensor:
-        return policy.normalize_state(torch.as_tensor(raw, device=dev))
-
-    val_ids = view.val_ids if len(view.val_ids) else view.train_ids
-    starts = norm_states(_start_states(view, view.train_ids, config.starts))
-    val_starts = norm_states(_start_states(view, val_ids, config.starts))
-    reward_batches = None
-    if reward is not None:
-        segments = make_segments(view.episodes, horizon).subset(view.train_ids)
-        batches = SegmentBatches(segments, policy.normalizer, dev)
-        rewards = view.episodes.rewards[
-            segments.starts[:, None] + np.arange(horizon)[None, :]
-        ].mean(axis=1)
-        reward_batches = (batches, torch.as_tensor(rewards, device=dev))
-    objective = DIDIObjective(
-        prior, policy, disc, reward, starts, val_starts, reward_batches, config
-    )
+    policy.to(dev)
+    objective: DIDIObjective | ImitationObjective
+    if config.method == "didi":
+        objective = _didi_objective(prior, policy, view, config, dev)
+    else:
+        objective = _imitation_objective(policy, view, config, dev)
     run_config = {
         **config.model_dump(mode="json"),
         "prior": prior_artifact.ref,
@@ -348,9 +331,8 @@ def train_skills(
         fresh=fresh,
         progress=progress,
     )
-    weights = {POLICY_FILE: policy.state_dict(), DISCRIMINATOR_FILE: disc.state_dict()}
-    if reward is not None:
-        weights[REWARD_FILE] = reward.state_dict()
+    files = {"policy": POLICY_FILE, "discriminator": DISCRIMINATOR_FILE, "reward": REWARD_FILE}
+    weights = {files[key]: module.state_dict() for key, module in objective.modules().items()}
     metrics = {k: round(v, 6) for k, v in result.final.items()}
     metrics["steps"] = float(result.steps)
     parents = [
@@ -367,6 +349,60 @@ def train_skills(
         parents=parents,
         metrics=metrics,
         info={"env": view.env_id},
+    )
+
+
+def _didi_objective(
+    prior: DiffusionPrior,
+    policy: SkillPolicy,
+    view: DatasetView,
+    config: SkillConfig,
+    dev: torch.device,
+) -> DIDIObjective:
+    obs_dim, act_dim, horizon = prior.obs_dim, prior.act_dim, prior.config.horizon
+    disc = Discriminator(
+        obs_dim, horizon, config.skills, config.disc_hidden, with_start=config.disc_start
+    ).to(dev)
+    reward = (
+        RewardModel(horizon, obs_dim + act_dim, config.disc_hidden).to(dev)
+        if config.reward_weight > 0
+        else None
+    )
+
+    def norm_states(raw: np.ndarray) -> torch.Tensor:
+        return policy.normalize_state(torch.as_tensor(raw, device=dev))
+
+    val_ids = view.val_ids if len(view.val_ids) else view.train_ids
+    starts = norm_states(_start_states(view, view.train_ids, config.starts))
+    val_starts = norm_states(_start_states(view, val_ids, config.starts))
+    reward_batches = None
+    if reward is not None:
+        segments = make_segments(view.episodes, horizon).subset(view.train_ids)
+        batches = SegmentBatches(segments, policy.normalizer, dev)
+        rewards = view.episodes.rewards[
+            segments.starts[:, None] + np.arange(horizon)[None, :]
+        ].mean(axis=1)
+        reward_batches = (batches, torch.as_tensor(rewards, device=dev))
+    return DIDIObjective(prior, policy, disc, reward, starts, val_starts, reward_batches, config)
+
+
+def _imitation_objective(
+    policy: SkillPolicy, view: DatasetView, config: SkillConfig, dev: torch.device
+) -> ImitationObjective:
+    """kmeans-di / single: clusters of the training segments, each imitated by its skill."""
+    segments = make_segments(view.episodes, policy.horizon)
+    train_batches = SegmentBatches(segments.subset(view.train_ids), policy.normalizer, dev)
+    labels, centroids = segment_clusters(train_batches, policy.obs_dim, config.skills, config.seed)
+    val = None
+    if len(view.val_ids):
+        val_batches = SegmentBatches(segments.subset(view.val_ids), policy.normalizer, dev)
+        val = (val_batches, assign(val_batches, policy.obs_dim, centroids))
+    return ImitationObjective(
+        policy,
+        (train_batches, labels.to(dev)),
+        val,
+        batch_size=config.batch_size,
+        learning_rate=config.learning_rate,
     )
 
 

@@ -1,0 +1,137 @@
+"""Baselines that share DIDI's policy, loop and artifacts: k-means-DI and the single policy.
+
+``kmeans-di``: k-means with K clusters over the training segments' state displacements
+(the feature DIDI's discriminator reads); skill z = cluster id, and the policy imitates
+its cluster: pi(s_t, z) regressed onto the cluster's segments. ``single``: the same with
+one cluster, behaviour cloning of whole segments. Either publishes a skills artifact
+that ``evaluate``, ``load_skills`` and the later commands treat like DIDI's.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+import torch
+import torch.nn.functional as F
+
+from didi_cli.models.skills import SkillPolicy, displacement_features
+from didi_cli.train.prior import SegmentBatches
+
+
+def kmeans(
+    x: npt.NDArray[np.floating], k: int, seed: int, *, iters: int = 50, restarts: int = 4
+) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float64]]:
+    """Lloyd's k-means with k-means++ seeding; the best of ``restarts`` by inertia.
+
+    Returns (labels (N,), centroids (k, F)).
+    """
+    data: npt.NDArray[np.float64] = np.asarray(x, dtype=np.float64)
+    rng = np.random.default_rng(seed)
+    best: tuple[float, npt.NDArray[np.int64], npt.NDArray[np.float64]] | None = None
+    centroids: npt.NDArray[np.float64]
+    sq = (data**2).sum(1)
+    for _ in range(restarts):
+        centroids = data[[int(rng.integers(len(data)))]]
+        while len(centroids) < k:  # k-means++: far points are likelier seeds
+            d2 = np.maximum(_sq_dist(data, sq, centroids).min(1), 0.0)
+            p = d2 / d2.sum() if d2.sum() > 0 else None
+            centroids = np.vstack([centroids, data[rng.choice(len(data), p=p)]])
+        for _ in range(iters):
+            labels = _sq_dist(data, sq, centroids).argmin(1)
+            moved = np.stack(
+                [
+                    data[labels == j].mean(0) if (labels == j).any() else centroids[j]
+                    for j in range(k)
+                ]
+            )
+            if np.allclose(moved, centroids):
+                break
+            centroids = moved.astype(np.float64)
+        labels = _sq_dist(data, sq, centroids).argmin(1)
+        inertia = float(
+            np.maximum(_sq_dist(data, sq, centroids)[np.arange(len(data)), labels], 0).sum()
+        )
+        if best is None or inertia < best[0]:
+            best = (inertia, labels.astype(np.int64), centroids)
+    assert best is not None
+    return best[1], best[2]
+
+
+def _sq_dist(
+    x: npt.NDArray[np.float64], sq: npt.NDArray[np.float64], c: npt.NDArray[np.floating]
+) -> npt.NDArray[np.float64]:
+    return np.asarray(sq[:, None] - 2 * x @ c.T + (c**2).sum(1)[None, :])
+
+
+def segment_clusters(
+    batches: SegmentBatches, obs_dim: int, k: int, seed: int
+) -> tuple[torch.Tensor, npt.NDArray[np.float64]]:
+    """(cluster id of every segment in batches, centroids) in displacement features."""
+    feats = _features(batches, obs_dim)
+    if k == 1:
+        return torch.zeros(len(batches), dtype=torch.long), feats.mean(0, keepdims=True)
+    labels, centroids = kmeans(feats, k, seed)
+    return torch.as_tensor(labels), centroids
+
+
+def assign(
+    batches: SegmentBatches, obs_dim: int, centroids: npt.NDArray[np.float64]
+) -> torch.Tensor:
+    """Nearest centroid of every segment in batches."""
+    feats = _features(batches, obs_dim)
+    return torch.as_tensor(_sq_dist(feats, (feats**2).sum(1), centroids).argmin(1))
+
+
+def _features(batches: SegmentBatches, obs_dim: int) -> npt.NDArray[np.float64]:
+    out = []
+    for part in torch.arange(len(batches)).split(4096):
+        out.append(displacement_features(batches.take(part.to(batches.starts.device)), obs_dim))
+    return torch.cat(out).double().cpu().numpy()
+
+
+class ImitationObjective:
+    """pi(s_t, z) regressed onto the dataset segments labelled z (all but row 0's state,
+    which is given)."""
+
+    def __init__(
+        self,
+        policy: SkillPolicy,
+        train: tuple[SegmentBatches, torch.Tensor],
+        val: tuple[SegmentBatches, torch.Tensor] | None,
+        *,
+        batch_size: int,
+        learning_rate: float,
+    ) -> None:
+        self.policy, self.train, self.val, self.batch_size = policy, train, val, batch_size
+        self.optimizer = torch.optim.Adam(policy.parameters(), lr=learning_rate)
+
+    def modules(self) -> dict[str, torch.nn.Module]:
+        return {"policy": self.policy}
+
+    def optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        return {"policy": self.optimizer}
+
+    def _loss(
+        self, batches: SegmentBatches, labels: torch.Tensor, idx: torch.Tensor
+    ) -> torch.Tensor:
+        segment = batches.take(idx)
+        z = F.one_hot(labels[idx].to(segment.device), self.policy.num_skills).float()
+        out = self.policy(segment[:, 0, : self.policy.obs_dim], z)
+        return F.mse_loss(out, segment)
+
+    def step(self) -> dict[str, float]:
+        batches, labels = self.train
+        idx = torch.randint(0, len(batches), (self.batch_size,), device=batches.starts.device)
+        loss = self._loss(batches, labels, idx)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()
+        return {"loss/imitation": float(loss.detach())}
+
+    def validate(self) -> dict[str, float]:
+        if self.val is None:
+            return {}
+        batches, labels = self.val
+        n = min(len(batches), 1024)
+        idx = torch.linspace(0, len(batches) - 1, n).long().to(batches.starts.device)
+        return {"val/imitation": float(self._loss(batches, labels, idx))}
