@@ -112,6 +112,75 @@ def test_chain_through_pipes_and_python_api(
     np.testing.assert_allclose(plan[0, :5], start, rtol=1e-5, atol=1e-3)
 
 
+@pytest.mark.parametrize(("method", "skills"), [("kmeans-di", 3), ("single", 1)])
+def test_baselines_publish_skills_that_evaluate_like_didi(
+    didi: Didi, store: Path, prior: str, method: str, skills: int
+) -> None:
+    trained = didi(
+        "train-skills",
+        "--prior",
+        prior,
+        "--skills",
+        "3",
+        "--steps",
+        "6",
+        "--json",
+        "--set",
+        f"method={method}",
+        *TINY_SKILLS,
+    )
+    assert trained.code == 0, trained.stderr
+    ref = trained.json()["artifact"]
+    assert ref == f"skills/push-t-mix-{method}@v1"
+    metrics = read_metrics(Store(store).resolve(ref).file("metrics.csv"))
+    assert {name for _, name, _ in metrics} >= {"loss/imitation", "val/imitation"}
+    ev = didi("evaluate", ref, "--samples", "4", "--episodes", "0", "--json")
+    assert ev.code == 0, ev.stderr
+    assert ev.json()["metrics"]["skills"] == skills
+    lib = didi_cli.load_skills(ref, store=store)
+    assert lib.num_skills == skills
+
+
+def test_several_skills_give_one_comparison_table(didi: Didi, store: Path, prior: str) -> None:
+    refs = []
+    for method, seed in (("didi", 0), ("didi", 1), ("kmeans-di", 0)):
+        trained = didi(
+            "train-skills",
+            "--prior",
+            prior,
+            "--steps",
+            "4",
+            "--seed",
+            str(seed),
+            "--name",
+            f"{method}-{seed}",
+            "--json",
+            "--set",
+            f"method={method}",
+            *TINY_SKILLS,
+        )
+        assert trained.code == 0, trained.stderr
+        refs.append(trained.json()["artifact"])
+    ev = didi("evaluate", *refs, "--samples", "4", "--episodes", "0", "--json")
+    assert ev.code == 0, ev.stderr
+    out = ev.json()
+    assert out["artifact"] == "comparison/push-t-mix@v1"
+    groups = {g["method"]: g for g in out["groups"]}
+    assert set(groups) == {"didi", "kmeans-di"} and len(groups["didi"]["runs"]) == 2
+    # the group's numbers are the mean and spread of its runs' own evaluations
+    runs = [
+        Store(store).resolve(ref).manifest.metrics["diversity"] for ref in out["evaluations"][:2]
+    ]
+    assert out["metrics"]["push-t-mix/didi/diversity"] == pytest.approx(np.mean(runs), abs=1e-5)
+    assert out["metrics"]["push-t-mix/didi/diversity_std"] == pytest.approx(
+        np.std(runs, ddof=1), abs=1e-5
+    )
+    assert out["metrics"]["push-t-mix/kmeans-di/diversity_std"] == 0.0
+    assert Path(out["figure"]).stat().st_size > 1000
+    refused = didi("evaluate", *refs[:2], "--export", str(store / "x.h5"))
+    assert refused.code == 2 and "--export" in refused.stderr
+
+
 def test_interrupted_run_resumes_to_the_same_weights(
     didi: Didi, store: Path, prior: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:

@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import json
+from dataclasses import asdict
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 from rich.table import Table
@@ -21,10 +22,18 @@ from didi_cli.cli.common import (
     resolve,
     stdout,
 )
+from didi_cli.errors import UsageError
+from didi_cli.store import Artifact, Store
+
+if TYPE_CHECKING:  # torch loads only when a command runs, not for --help
+    from didi_cli.eval.evaluate import EvalConfig, Evaluation
 
 
 def evaluate(
-    skills: Annotated[str, typer.Argument(help="Skills reference (or - for stdin).")],
+    skills: Annotated[
+        list[str],
+        typer.Argument(help="Skills reference(s) (or - for stdin); several give a comparison."),
+    ],
     metric: Annotated[
         list[str] | None, typer.Option("--metric", help="Only these metrics (repeatable).")
     ] = None,
@@ -48,13 +57,13 @@ def evaluate(
     json_: JsonOpt = False,
 ) -> None:
     """Measure skills: diversity, discriminability, in-distribution score, rollouts; draw them."""
+
     from didi_cli.eval.evaluate import EvalConfig
     from didi_cli.eval.evaluate import evaluate as run
     from didi_cli.eval.evaluate import export as write_export
-    from didi_cli.report.figures import skills_figure
 
     st = open_store(store)
-    artifact = resolve(st, skills)
+    artifacts = [resolve(st, ref) for ref in skills]
     conf = cfg.resolve(
         EvalConfig,
         config_file=config,
@@ -63,6 +72,15 @@ def evaluate(
     )
     if rollouts and conf.episodes == 0:
         conf = conf.model_copy(update={"episodes": 4})
+    if len(artifacts) > 1:
+        if export is not None:
+            raise UsageError(
+                "--export writes one skills artifact's behaviour",
+                hint="evaluate the one to export on its own",
+            )
+        _compare(st, artifacts, conf, metric, json_)
+        return
+    artifact = artifacts[0]
     result = run(st, artifact, conf, set(metric) if metric else None)
     if export is not None:
         write_export(
@@ -72,6 +90,38 @@ def evaluate(
             result.notes["dataset"],
             int(artifact.manifest.config["obs_dim"]),
         )
+    evaluation = _publish(st, artifact, result, conf, metric)
+    figure = evaluation.path / "skills.png"
+    if json_:
+        emit_json(
+            {
+                "artifact": evaluation.ref,
+                "skills": artifact.ref,
+                "metrics": result.metrics,
+                "per_skill": result.per_skill,
+                "figure": str(figure),
+                "export": str(export) if export else None,
+                "notes": result.notes,
+            }
+        )
+        return
+    table = Table("metric", "value", title=f"{artifact.ref}  ({result.notes['feature_space']})")
+    for k, v in result.metrics.items():
+        table.add_row(k, f"{v:.4g}")
+    stdout.print(table)
+    skill_table = Table(*result.per_skill[0].keys())
+    for p in result.per_skill:
+        skill_table.add_row(*(str(v) for v in p.values()))
+    stdout.print(skill_table)
+    stdout.print(f"figure: {figure}\nreport: {evaluation.ref}")
+
+
+def _publish(
+    st: Store, artifact: Artifact, result: Evaluation, conf: EvalConfig, metric: list[str] | None
+) -> Artifact:
+    """Publishes evaluation/NAME: the figure, report.json, and the metrics in the manifest."""
+    from didi_cli.report.figures import skills_figure
+
     with st.draft("evaluation", artifact.manifest.name) as draft:
         labels = [_label(p) for p in result.per_skill]
         skills_figure(
@@ -93,28 +143,56 @@ def evaluate(
         draft.metrics = result.metrics
         draft.info = {"per_skill": result.per_skill, **result.notes}
     assert draft.artifact is not None
-    figure = draft.artifact.path / "skills.png"
+    return draft.artifact
+
+
+def _compare(
+    st: Store,
+    artifacts: list[Artifact],
+    conf: EvalConfig,
+    metric: list[str] | None,
+    json_: bool,
+) -> None:
+    """Evaluates each artifact (publishing each evaluation), then one table over them all:
+    a row per (dataset, method), mean and spread over the runs (seeds) that share it."""
+    from didi_cli.eval.compare import COMPARED, compare, flat_metrics
+    from didi_cli.eval.evaluate import evaluate as run
+    from didi_cli.eval.metrics import FEATURE_SPACE
+    from didi_cli.report.figures import comparison_figure
+
+    results = []
+    for artifact in artifacts:
+        result = run(st, artifact, conf, set(metric) if metric else None)
+        evaluation = _publish(st, artifact, result, conf, metric)
+        results.append((artifact, result.metrics, evaluation))
+    groups = compare([(a, m) for a, m, _ in results])
+    name = "-".join(sorted({g.dataset for g in groups}))
+    with st.draft("comparison", name) as draft:
+        comparison_figure(draft.dir / "comparison.png", groups, COMPARED)
+        rows = [asdict(g) for g in groups]
+        (draft.dir / "comparison.json").write_text(json.dumps(rows, indent=2) + "\n")
+        draft.config = {**conf.model_dump(mode="json"), "skills": [a.ref for a in artifacts]}
+        draft.parents = [e.as_parent("evaluation") for _, _, e in results]
+        draft.metrics = flat_metrics(groups)
+        draft.info = {"feature_space": FEATURE_SPACE.format(stride=conf.stride)}
+    assert draft.artifact is not None
+    figure = draft.artifact.path / "comparison.png"
     if json_:
         emit_json(
             {
                 "artifact": draft.artifact.ref,
-                "skills": artifact.ref,
-                "metrics": result.metrics,
-                "per_skill": result.per_skill,
+                "metrics": flat_metrics(groups),
+                "groups": rows,
+                "evaluations": [e.ref for _, _, e in results],
                 "figure": str(figure),
-                "export": str(export) if export else None,
-                "notes": result.notes,
             }
         )
         return
-    table = Table("metric", "value", title=f"{artifact.ref}  ({result.notes['feature_space']})")
-    for k, v in result.metrics.items():
-        table.add_row(k, f"{v:.4g}")
+    table = Table("dataset", "method", "runs", *COMPARED, title="mean ± std over runs")
+    for g in groups:
+        cells = [f"{g.mean[k]:.3g} ± {g.std[k]:.2g}" if k in g.mean else "" for k in COMPARED]
+        table.add_row(g.dataset, g.method, str(len(g.runs)), *cells)
     stdout.print(table)
-    skill_table = Table(*result.per_skill[0].keys())
-    for p in result.per_skill:
-        skill_table.add_row(*(str(v) for v in p.values()))
-    stdout.print(skill_table)
     stdout.print(f"figure: {figure}\nreport: {draft.artifact.ref}")
 
 

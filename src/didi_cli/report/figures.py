@@ -81,3 +81,38 @@ def _draw_paths(
         ax.set_aspect("equal")
     ax.set_xticks([])
     ax.set_yticks([])
+
+
+def comparison_figure(path: Path, groups: list[Any], metrics: tuple[str, ...]) -> Path:
+    """One bar chart per metric: a bar per (dataset, method) group, the spread over its
+    runs as an error bar, grouped by dataset."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    shown = [m for m in metrics if any(m in g.mean for g in groups)]
+    datasets = list(dict.fromkeys(g.dataset for g in groups))
+    methods = list(dict.fromkeys(g.method for g in groups))
+    fig, axes = plt.subplots(
+        1, len(shown), figsize=(3.2 * len(shown), 3.2), squeeze=False, layout="constrained"
+    )
+    width = 0.8 / max(len(methods), 1)
+    for ax, name in zip(axes[0], shown, strict=True):
+        for j, method in enumerate(methods):
+            xs, ys, errs = [], [], []
+            for i, dataset in enumerate(datasets):
+                g = next((g for g in groups if (g.dataset, g.method) == (dataset, method)), None)
+                if g is not None and name in g.mean:
+                    xs.append(i + (j - (len(methods) - 1) / 2) * width)
+                    ys.append(g.mean[name])
+                    errs.append(g.std[name])
+            ax.bar(xs, ys, width, yerr=errs, label=method, color=plt.get_cmap("tab10")(j % 10))
+        ax.set_title(name, fontsize=9)
+        ax.set_xticks(range(len(datasets)), datasets, fontsize=7, rotation=20)
+        ax.tick_params(axis="y", labelsize=7)
+    axes[0][0].legend(fontsize=7)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
