@@ -190,10 +190,16 @@ def _compare(
         return
     table = Table("dataset", "method", "runs", *COMPARED, title="mean ± std over runs")
     for g in groups:
-        cells = [f"{g.mean[k]:.3g} ± {g.std[k]:.2g}" if k in g.mean else "" for k in COMPARED]
+        cells = [_mean_std(g.mean.get(k), g.std.get(k), len(g.runs)) for k in COMPARED]
         table.add_row(g.dataset, g.method, str(len(g.runs)), *cells)
     stdout.print(table)
     stdout.print(f"figure: {figure}\nreport: {draft.artifact.ref}")
+
+
+def _mean_std(mean: float | None, std: float | None, runs: int) -> str:
+    if mean is None:
+        return ""
+    return f"{mean:.3g}" if runs == 1 or std is None else f"{mean:.3g} ± {std:.2g}"
 
 
 def _label(info: dict[str, object]) -> str:

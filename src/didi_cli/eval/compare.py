@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,26 +32,35 @@ class Group:
         return f"{self.dataset}/{self.method}"
 
 
-def group_key(skills: Artifact) -> tuple[str, str]:
-    """(dataset name, method) of a skills artifact: runs that differ only in seed share it."""
-    dataset = str(skills.manifest.config.get("dataset", "?")).split("@")[0].removeprefix("dataset/")
-    return dataset, str(skills.manifest.config.get("method", "didi"))
+def group_key(skills: Artifact) -> tuple[str, str, str]:
+    """(dataset name, method, the rest of the config): runs that differ only in seed share it."""
+    config = skills.manifest.config
+    dataset = str(config.get("dataset", "?")).split("@")[0].removeprefix("dataset/")
+    rest = {k: v for k, v in config.items() if k not in ("seed", "dataset")}
+    return dataset, str(config.get("method", "didi")), json.dumps(rest, sort_keys=True)
 
 
 def compare(results: list[tuple[Artifact, dict[str, float]]]) -> list[Group]:
-    """results: (skills artifact, its evaluation metrics) -> groups in first-seen order."""
-    members: dict[tuple[str, str], list[tuple[str, dict[str, float]]]] = {}
+    """results: (skills artifact, its evaluation metrics) -> groups in first-seen order.
+
+    Two groups of one method with different settings are told apart by the name of
+    their first run's artifact: ``didi (skills/h7)``.
+    """
+    members: dict[tuple[str, str, str], list[tuple[Artifact, dict[str, float]]]] = {}
     for skills, metrics in results:
-        members.setdefault(group_key(skills), []).append((skills.ref, metrics))
+        members.setdefault(group_key(skills), []).append((skills, metrics))
+    methods = [(dataset, method) for dataset, method, _ in members]
     groups = []
-    for (dataset, method), runs in members.items():
+    for (dataset, method, _), runs in members.items():
+        if methods.count((dataset, method)) > 1:
+            method = f"{method} ({runs[0][0].manifest.kind}/{runs[0][0].manifest.name})"
         mean, std = {}, {}
         for name in COMPARED:
             values = np.array([m[name] for _, m in runs if name in m], dtype=np.float64)
             if len(values):
                 mean[name] = round(float(values.mean()), 6)
                 std[name] = round(float(values.std(ddof=1)) if len(values) > 1 else 0.0, 6)
-        groups.append(Group(dataset, method, tuple(r for r, _ in runs), mean, std))
+        groups.append(Group(dataset, method, tuple(a.ref for a, _ in runs), mean, std))
     return groups
 
 
