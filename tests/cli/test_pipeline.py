@@ -177,6 +177,8 @@ def test_several_skills_give_one_comparison_table(didi: Didi, store: Path, prior
     )
     assert out["metrics"]["push-t-mix/kmeans-di/diversity_std"] == 0.0
     assert Path(out["figure"]).stat().st_size > 1000
+    grid = Store(store).resolve(out["artifact"]).path / "skills-push-t-mix.png"
+    assert grid.stat().st_size > 1000  # a row per method, a column per skill
     refused = didi("evaluate", *refs[:2], "--export", str(store / "x.h5"))
     assert refused.code == 2 and "--export" in refused.stderr
 

@@ -158,17 +158,28 @@ def _compare(
     from didi_cli.eval.compare import COMPARED, compare, flat_metrics
     from didi_cli.eval.evaluate import evaluate as run
     from didi_cli.eval.metrics import FEATURE_SPACE
-    from didi_cli.report.figures import comparison_figure
+    from didi_cli.report.figures import comparison_figure, skills_grid
 
     results = []
+    segments = {}  # each run's generated segments, for the grid
     for artifact in artifacts:
         result = run(st, artifact, conf, set(metric) if metric else None)
         evaluation = _publish(st, artifact, result, conf, metric)
         results.append((artifact, result.metrics, evaluation))
+        env = result.notes.get("env") or artifact.manifest.info.get("env")
+        segments[artifact.ref] = (result.segments, env)
     groups = compare([(a, m) for a, m, _ in results])
     name = "-".join(sorted({g.dataset for g in groups}))
     with st.draft("comparison", name) as draft:
         comparison_figure(draft.dir / "comparison.png", groups, COMPARED)
+        for dataset in dict.fromkeys(g.dataset for g in groups):
+            mine = [g for g in groups if g.dataset == dataset]
+            skills_grid(  # the first run of each method, a row each
+                draft.dir / f"skills-{dataset}.png",
+                [(g.method, segments[g.runs[0]][0]) for g in mine],
+                env_id=segments[mine[0].runs[0]][1],
+                title=f"{dataset}: {conf.starts} states",
+            )
         rows = [asdict(g) for g in groups]
         (draft.dir / "comparison.json").write_text(json.dumps(rows, indent=2) + "\n")
         draft.config = {**conf.model_dump(mode="json"), "skills": [a.ref for a in artifacts]}

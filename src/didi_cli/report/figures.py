@@ -48,12 +48,39 @@ def skills_figure(
             _draw_paths(ax, paths, colour, shape)
             name = labels[i] if labels else f"skill {i}"
             ax.set_title(f"{name} ({kind})", fontsize=8)
-    if title:
-        fig.suptitle(title, fontsize=10)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+    return _save(fig, path, title, dpi=90)
+
+
+def skills_grid(
+    path: Path,
+    rows: list[tuple[str, npt.NDArray[np.floating]]],
+    *,
+    env_id: str | None,
+    title: str = "",
+) -> Path:
+    """A row per method, a column per skill: each skill's generated segments (as in
+    ``skills_figure``'s top row), so methods compare at a glance."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from didi_cli.envs import push_shape
+
+    cols = max(seg.shape[0] for _, seg in rows)
+    fig, axes = plt.subplots(
+        len(rows), cols, figsize=(2.4 * cols, 2.5 * len(rows)), squeeze=False, layout="constrained"
+    )
+    shape = push_shape(env_id)
+    for r, (label, segments) in enumerate(rows):
+        for i in range(cols):
+            ax = axes[r][i]
+            if i < segments.shape[0]:
+                _draw_paths(ax, list(segments[i]), plt.get_cmap("tab10")(i % 10), shape)
+                ax.set_title(f"{label} | skill {i}", fontsize=7)
+            else:
+                ax.axis("off")
+    return _save(fig, path, title, dpi=80)
 
 
 def _draw_paths(
@@ -113,7 +140,15 @@ def comparison_figure(path: Path, groups: list[Any], metrics: tuple[str, ...]) -
         ax.tick_params(axis="y", labelsize=7)
     handles, names = axes[0][0].get_legend_handles_labels()
     fig.legend(handles, names, loc="outside right upper", fontsize=7)
+    return _save(fig, path, "", dpi=90)
+
+
+def _save(fig: Any, path: Path, title: str, *, dpi: int) -> Path:
+    import matplotlib.pyplot as plt
+
+    if title:
+        fig.suptitle(title, fontsize=9)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=90)
+    fig.savefig(path, dpi=dpi)
     plt.close(fig)
     return path
