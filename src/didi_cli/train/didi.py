@@ -55,7 +55,8 @@ class SkillConfig(Config):
     Defaults are the best of the runs in results/tuning.md (push-t-mix, K = 4): the
     nearest-sample target keeps segments nearer the data than local denoising (in-
     distribution ratio 1.31 against 1.51) and more discriminable (0.98 against 0.88);
-    disc_noise 0.3 makes skills differ by more than a trace (1.0 lets them collapse onto
+    disc_noise 0.45 makes skills differ by more than a trace: held-out discriminability
+    0.95-0.98 over seeds 0-2, where 0.3 gave 0.81-0.97 (1.0 lets the skills collapse onto
     one sample, 0.6 drifts further from the data).
     """
 
@@ -75,7 +76,7 @@ class SkillConfig(Config):
     noise_high: float = Field(default=0.3, ge=0.0, le=1.0)
     prior_weighting: Literal["equal", "snr"] = "equal"
     random_start_prob: float = Field(default=0.0, ge=0.0, le=1.0)
-    disc_noise: float = Field(default=0.3, ge=0.0)
+    disc_noise: float = Field(default=0.45, ge=0.0)
     disc_hidden: int = Field(default=256, gt=0)
     disc_start: bool = False  # the discriminator also sees the segment's first state
     starts: Literal["any", "initial"] = "any"
