@@ -46,21 +46,12 @@ class DiffuserPlanner(Behaviour):
     @classmethod
     def from_skills(cls, store: Store, skills: Artifact, **settings: object) -> DiffuserPlanner:
         """The planner over a DIDI skills artifact's own prior, guided by its discriminator."""
-        from didi_cli.train.didi import DISCRIMINATOR_FILE
-        from didi_cli.train.loop import load_weights
+        from didi_cli.train.didi import load_discriminator
         from didi_cli.train.prior import load_prior
 
         c = skills.manifest.config
         prior = load_prior(store.resolve(str(c["prior"])))
-        disc = Discriminator(
-            int(c["obs_dim"]),
-            int(c["horizon"]),
-            int(c["skills"]),
-            int(c["disc_hidden"]),
-            with_start=bool(c.get("disc_start", False)),
-        )
-        disc.load_state_dict(load_weights(skills.file(DISCRIMINATOR_FILE)))
-        return cls(prior, disc, int(c["skills"]), **settings)  # type: ignore[arg-type]
+        return cls(prior, load_discriminator(skills), int(c["skills"]), **settings)  # type: ignore[arg-type]
 
     @property
     def num_skills(self) -> int:
@@ -73,9 +64,7 @@ class DiffuserPlanner(Behaviour):
         o = self.observations(obs)
         b, p, prior = o.shape[0], self.plans, self.prior
         z = self.skill_vectors(skill, b).repeat_interleave(p, dim=0)
-        norm = prior.normalizer
-        state = norm.normalize(torch.cat([o, o.new_zeros(b, self.act_dim)], -1))[:, : self.obs_dim]
-        state = state.repeat_interleave(p, dim=0)
+        state = prior.normalizer.normalize_leading(o).repeat_interleave(p, dim=0)
         x = torch.randn(b * p, self.horizon, self.obs_dim + self.act_dim, device=self.device)
         levels = torch.linspace(prior.num_steps - 1, 0, self.steps + 1).round().long()
         for k in range(self.steps):
@@ -88,17 +77,8 @@ class DiffuserPlanner(Behaviour):
                     )
                     x = (x + self.scale * grad).detach()
             with torch.no_grad():
-                x0 = prior.predict_x0(x, n, state).clamp(-1, 1)
-                abar = prior.alphas_cumprod[n][:, None, None]
-                abar_next = prior.alphas_cumprod[int(levels[k + 1])]
-                eps = (x - abar.sqrt() * x0) / (1 - abar).sqrt().clamp(min=1e-6)
-                x = (
-                    x0
-                    if k == self.steps - 1
-                    else abar_next.sqrt() * x0 + (1 - abar_next).sqrt() * eps
-                )
-        with torch.no_grad():
-            x = prior.inpaint(x, state)
-            best = self._log_q(x, z).reshape(b, p).argmax(dim=1)
-            chosen = x.reshape(b, p, *x.shape[1:])[torch.arange(b), best]
-            return norm.unnormalize(chosen).cpu().numpy()
+                x, x0 = prior.ddim_step(x, n, torch.full_like(n, int(levels[k + 1])), state)
+        with torch.no_grad():  # x0: the last step's clean estimate, state in-painted
+            best = self._log_q(x0, z).reshape(b, p).argmax(dim=1)
+            chosen = x0.reshape(b, p, *x0.shape[1:])[torch.arange(b), best]
+            return prior.normalizer.unnormalize(chosen).cpu().numpy()

@@ -106,6 +106,18 @@ class DiffusionPrior(nn.Module):
         mask[:, 0, : self.obs_dim] = 0
         return ((out - target) ** 2 * mask).sum() / mask.sum()
 
+    def ddim_step(
+        self, x: torch.Tensor, n: torch.Tensor, nxt: torch.Tensor, state: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """One deterministic DDIM step from levels n to nxt (both (B,)): (x at nxt, x0 estimate).
+
+        The x0 estimate is clamped to the normalised range and has the state in-painted.
+        """
+        x0 = self.predict_x0(x, n, state).clamp(-1, 1)
+        abar, abar_next = self._abar(n), self._abar(nxt)
+        eps = (x - abar.sqrt() * x0) / (1 - abar).sqrt().clamp(min=1e-6)
+        return abar_next.sqrt() * x0 + (1 - abar_next).sqrt() * eps, self.inpaint(x0, state)
+
     def denoise(
         self, x_n: torch.Tensor, n: torch.Tensor, state: torch.Tensor, steps: int
     ) -> torch.Tensor:
@@ -115,12 +127,9 @@ class DiffusionPrior(nn.Module):
         for k in range(steps):
             level = torch.round(n_float * (1 - k / steps)).long()
             nxt = torch.round(n_float * (1 - (k + 1) / steps)).long()
-            x0 = self.predict_x0(x, level, state).clamp(-1, 1)
+            x, x0 = self.ddim_step(x, level, nxt, state)
             if k == steps - 1:
-                return self.inpaint(x0, state)
-            abar, abar_next = self._abar(level), self._abar(nxt)
-            eps = (x - abar.sqrt() * x0) / (1 - abar).sqrt().clamp(min=1e-6)
-            x = abar_next.sqrt() * x0 + (1 - abar_next).sqrt() * eps
+                return x0
         return self.inpaint(x, state)
 
     @torch.no_grad()

@@ -37,5 +37,11 @@ class Normalizer(nn.Module):
     def normalize(self, x: torch.Tensor) -> torch.Tensor:
         return (x - (self.low + self.high) / 2) / self._scale()
 
+    def normalize_leading(self, x: torch.Tensor) -> torch.Tensor:
+        """Normalises the first x.shape[-1] features only: raw observations against the
+        observation block of [observation, action] rows."""
+        d = x.shape[-1]
+        return (x - ((self.low + self.high) / 2)[:d]) / self._scale()[:d]
+
     def unnormalize(self, x: torch.Tensor) -> torch.Tensor:
         return x * self._scale() + (self.low + self.high) / 2

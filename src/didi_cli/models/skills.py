@@ -63,9 +63,7 @@ class SkillPolicy(nn.Module):
         return torch.cat([first, out[:, 1:]], dim=1)
 
     def normalize_state(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.normalizer.normalize(
-            torch.cat([obs, obs.new_zeros(obs.shape[0], self.act_dim)], -1)
-        )[:, : self.obs_dim]
+        return self.normalizer.normalize_leading(obs)
 
 
 def displacement_features(segment: torch.Tensor, obs_dim: int) -> torch.Tensor:

@@ -47,10 +47,9 @@ def kmeans(
             if np.allclose(moved, centroids):
                 break
             centroids = moved.astype(np.float64)
-        labels = _sq_dist(data, sq, centroids).argmin(1)
-        inertia = float(
-            np.maximum(_sq_dist(data, sq, centroids)[np.arange(len(data)), labels], 0).sum()
-        )
+        d2 = _sq_dist(data, sq, centroids)
+        labels = d2.argmin(1)
+        inertia = float(np.maximum(d2[np.arange(len(data)), labels], 0).sum())
         if best is None or inertia < best[0]:
             best = (inertia, labels.astype(np.int64), centroids)
     assert best is not None
@@ -84,8 +83,8 @@ def assign(
 
 def _features(batches: SegmentBatches, obs_dim: int) -> npt.NDArray[np.float64]:
     out = []
-    for part in torch.arange(len(batches)).split(4096):
-        out.append(displacement_features(batches.take(part.to(batches.starts.device)), obs_dim))
+    for part in torch.arange(len(batches), device=batches.starts.device).split(4096):
+        out.append(displacement_features(batches.take(part), obs_dim))
     return torch.cat(out).double().cpu().numpy()
 
 

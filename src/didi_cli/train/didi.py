@@ -420,3 +420,17 @@ def load_policy(artifact: Artifact) -> SkillPolicy:
     )
     policy.load_state_dict(load_weights(artifact.file(POLICY_FILE)))
     return policy.eval()
+
+
+def load_discriminator(artifact: Artifact) -> Discriminator:
+    """Rebuilds a DIDI skills artifact's discriminator from the artifact alone."""
+    c = artifact.manifest.config
+    disc = Discriminator(
+        int(c["obs_dim"]),
+        int(c["horizon"]),
+        int(c["skills"]),
+        int(c["disc_hidden"]),
+        with_start=bool(c.get("disc_start", False)),
+    )
+    disc.load_state_dict(load_weights(artifact.file(DISCRIMINATOR_FILE)))
+    return disc.eval()
