@@ -16,38 +16,16 @@ from didi_cli.store import Store
 from didi_cli.train.loop import read_metrics
 
 Didi = Callable[..., Result]
-TINY_PRIOR = [
-    "--set",
-    "horizon=8",
-    "--set",
-    "channels=8",
-    "--set",
-    "dim_mults=[1, 2]",
-    "--set",
-    "diffusion_steps=10",
-    "--set",
-    "batch_size=16",
-    "--set",
-    "val_every=5",
-    "--set",
-    "checkpoint_every=5",
-]
-TINY_SKILLS = [
-    "--set",
-    "channels=8",
-    "--set",
-    "dim_mults=[1, 2]",
-    "--set",
-    "batch_size=16",
-    "--set",
-    "val_every=5",
-    "--set",
-    "checkpoint_every=5",
-    "--set",
-    "disc_hidden=16",
-    "--set",
-    "target_steps=2",
-]
+
+
+def sets(*pairs: str) -> list[str]:
+    """["--set", pair, ...] for each key=value pair."""
+    return [arg for pair in pairs for arg in ("--set", pair)]
+
+
+SMALL_RUN = ("batch_size=16", "val_every=5", "checkpoint_every=5")
+TINY_PRIOR = sets("horizon=8", "channels=8", "dim_mults=[1, 2]", "diffusion_steps=10", *SMALL_RUN)
+TINY_SKILLS = sets("channels=8", "dim_mults=[1, 2]", *SMALL_RUN, "disc_hidden=16", "target_steps=2")
 
 
 @pytest.fixture
