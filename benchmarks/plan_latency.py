@@ -50,15 +50,14 @@ def main() -> None:
     parser.add_argument("--write", type=Path, default=None)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    from didi_cli import load_skills
-    from didi_cli.planner import DiffuserPlanner
+    from didi_cli.api import Skills
+    from didi_cli.planner import DiffuserPlanner, PlannerConfig
     from didi_cli.store import Store
 
     store = Store(args.store)
-    skills = load_skills(args.skills, store=args.store, device=args.device)
-    planner = DiffuserPlanner.from_skills(
-        store, skills.artifact, plans=args.plans, steps=args.steps, device=args.device
-    )
+    skills = Skills(store.resolve(args.skills), device=args.device)
+    settings = PlannerConfig(plans=args.plans, steps=args.steps)
+    planner = DiffuserPlanner.from_skills(store, skills.artifact, settings, device=args.device)
     obs = np.random.default_rng(0).uniform(100, 400, skills.obs_dim).astype(np.float32)
     act_ms = timed(lambda: skills.act(obs, 0), args.act_calls, warmup=30)
     plan_ms = timed(lambda: planner.act(obs, 0), args.plan_calls, warmup=1)
@@ -69,7 +68,7 @@ def main() -> None:
         "threads": args.threads,
         "prior_parameters": params,
         "policy_parameters": sum(p.numel() for p in skills.policy.parameters()),
-        "planner": {"plans": args.plans, "steps": args.steps, "guide_steps": planner.guide_steps},
+        "planner": {"plans": args.plans, "steps": args.steps, "guide_steps": settings.guide_steps},
         "act_median_ms": round(float(np.median(act_ms)), 3),
         "act_p90_ms": round(float(np.percentile(act_ms, 90)), 3),
         "plan_median_ms": round(float(np.median(plan_ms)), 1),

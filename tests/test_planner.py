@@ -7,7 +7,7 @@ import torch
 
 from didi_cli.models.diffusion import DiffusionPrior, PriorConfig
 from didi_cli.models.skills import Discriminator
-from didi_cli.planner import DiffuserPlanner
+from didi_cli.planner import DiffuserPlanner, PlannerConfig
 
 OBS, ACT, H, K = 5, 2, 8, 3
 
@@ -27,7 +27,7 @@ def planner(**settings: object) -> DiffuserPlanner:
         last = disc.net[-1]
         assert isinstance(last, torch.nn.Linear)
         last.weight.mul_(20.0)
-    return DiffuserPlanner(prior, disc, K, steps=4, **settings)  # type: ignore[arg-type]
+    return DiffuserPlanner(prior, disc, K, PlannerConfig.model_validate({"steps": 4, **settings}))
 
 
 def test_plans_start_at_the_state_in_raw_units() -> None:

@@ -26,6 +26,7 @@ class Behaviour:
     act_dim: int
     horizon: int
     device: torch.device
+    artifact: Artifact | None = None  # the skills artifact it was loaded from
 
     @property
     def num_skills(self) -> int:
@@ -107,12 +108,23 @@ class Skills(Behaviour):
         return self.policy.normalizer.unnormalize(segment).cpu().numpy()
 
 
-def load_skills(ref: str, store: str | Path | None = None, device: str = "cpu") -> Skills:
-    """Loads ``skills/name[@vN]`` (or an artifact directory path) from the store."""
-    artifact = Store(store).resolve(ref)
+def open_behaviour(store: Store, artifact: Artifact, device: str = "cpu") -> Behaviour:
+    """A skills artifact as what acts: the distilled policy, or for ``method = diffuser``
+    the planner over its prior."""
     if artifact.manifest.kind != "skills":
         raise UsageError(
             f"{artifact.ref} is a {artifact.manifest.kind}, not a skills artifact",
             hint="pass skills/NAME",
         )
+    if artifact.manifest.config.get("method") == "diffuser":
+        from didi_cli.planner import DiffuserPlanner
+
+        return DiffuserPlanner.from_skills(store, artifact, device=device)
     return Skills(artifact, device=device)
+
+
+def load_skills(ref: str, store: str | Path | None = None, device: str = "cpu") -> Behaviour:
+    """Loads ``skills/name[@vN]`` (or an artifact directory path) from the store: a
+    ``Skills`` library, or a ``DiffuserPlanner`` for a diffuser artifact."""
+    st = Store(store)
+    return open_behaviour(st, st.resolve(ref), device)

@@ -6,6 +6,10 @@ guided at each of the ``steps`` reverse steps by ``guide_steps`` gradient steps 
 denoised estimate (so each guide step is a U-Net forward and backward pass); the last
 ``unguided_last`` steps are not guided (Janner et al. 2022). The plan the discriminator
 rates highest for z is returned. This is what DIDI's single forward pass replaces.
+
+The skills it plans for are a DIDI skills artifact's: its discriminator is the guide
+(``didi train-skills --set method=diffuser --set guide=skills/NAME`` publishes a planner
+artifact that holds a copy of it).
 """
 
 from __future__ import annotations
@@ -13,11 +17,23 @@ from __future__ import annotations
 import numpy.typing as npt
 import torch
 import torch.nn.functional as F
+from pydantic import Field
 
 from didi_cli.api import Array, Behaviour
+from didi_cli.config import Config
 from didi_cli.models.diffusion import DiffusionPrior
 from didi_cli.models.skills import Discriminator
 from didi_cli.store import Artifact, Store
+
+
+class PlannerConfig(Config):
+    """The planner's settings (``--set planner.KEY=...`` of ``method=diffuser``)."""
+
+    steps: int = Field(default=20, gt=0)  # reverse DDIM steps, as Diffuser's 20
+    plans: int = Field(default=64, gt=0)
+    guide_steps: int = Field(default=2, ge=0)
+    scale: float = Field(default=0.1, ge=0.0)
+    unguided_last: int = Field(default=2, ge=0)
 
 
 class DiffuserPlanner(Behaviour):
@@ -26,12 +42,8 @@ class DiffuserPlanner(Behaviour):
         prior: DiffusionPrior,
         discriminator: Discriminator,
         num_skills: int,
+        config: PlannerConfig | None = None,
         *,
-        steps: int = 20,
-        plans: int = 64,
-        guide_steps: int = 2,
-        scale: float = 0.1,
-        unguided_last: int = 2,
         device: str = "cpu",
     ) -> None:
         self.device = torch.device(device)
@@ -40,18 +52,28 @@ class DiffuserPlanner(Behaviour):
         self._num_skills = num_skills
         self.obs_dim, self.act_dim = prior.obs_dim, prior.act_dim
         self.horizon = prior.config.horizon
-        self.steps, self.plans, self.guide_steps = steps, plans, guide_steps
-        self.scale, self.unguided_last = scale, unguided_last
+        self.config = config or PlannerConfig()
 
     @classmethod
-    def from_skills(cls, store: Store, skills: Artifact, **settings: object) -> DiffuserPlanner:
-        """The planner over a DIDI skills artifact's own prior, guided by its discriminator."""
+    def from_skills(
+        cls,
+        store: Store,
+        skills: Artifact,
+        config: PlannerConfig | None = None,
+        device: str = "cpu",
+    ) -> DiffuserPlanner:
+        """The planner over a skills artifact's prior, guided by its discriminator: a DIDI
+        skills artifact, or a diffuser artifact (its settings unless ``config`` is given)."""
         from didi_cli.train.didi import load_discriminator
-        from didi_cli.train.prior import load_prior
+        from didi_cli.train.prior import load_diffusion_prior
 
         c = skills.manifest.config
-        prior = load_prior(store.resolve(str(c["prior"])))
-        return cls(prior, load_discriminator(skills), int(c["skills"]), **settings)  # type: ignore[arg-type]
+        if config is None and c.get("method") == "diffuser":
+            config = PlannerConfig.model_validate(c["planner"])
+        prior = load_diffusion_prior(store.resolve(str(c["prior"])), "the Diffuser planner")
+        planner = cls(prior, load_discriminator(skills), int(c["skills"]), config, device=device)
+        planner.artifact = skills
+        return planner
 
     @property
     def num_skills(self) -> int:
@@ -62,20 +84,21 @@ class DiffuserPlanner(Behaviour):
 
     def plan_batch(self, obs: npt.ArrayLike, skill: int | npt.ArrayLike) -> Array:
         o = self.observations(obs)
-        b, p, prior = o.shape[0], self.plans, self.prior
+        c, prior = self.config, self.prior
+        b, p = o.shape[0], c.plans
         z = self.skill_vectors(skill, b).repeat_interleave(p, dim=0)
         state = prior.normalizer.normalize_leading(o).repeat_interleave(p, dim=0)
         x = torch.randn(b * p, self.horizon, self.obs_dim + self.act_dim, device=self.device)
-        levels = torch.linspace(prior.num_steps - 1, 0, self.steps + 1).round().long()
-        for k in range(self.steps):
+        levels = torch.linspace(prior.num_steps - 1, 0, c.steps + 1).round().long()
+        for k in range(c.steps):
             n = torch.full((b * p,), int(levels[k]), device=self.device)
-            if k < self.steps - self.unguided_last:
-                for _ in range(self.guide_steps):
+            if k < c.steps - c.unguided_last:
+                for _ in range(c.guide_steps):
                     x = x.detach().requires_grad_(True)
                     (grad,) = torch.autograd.grad(
                         self._log_q(prior.predict_x0(x, n, state), z).sum(), x
                     )
-                    x = (x + self.scale * grad).detach()
+                    x = (x + c.scale * grad).detach()
             with torch.no_grad():
                 x, x0 = prior.ddim_step(x, n, torch.full_like(n, int(levels[k + 1])), state)
         with torch.no_grad():  # x0: the last step's clean estimate, state in-painted

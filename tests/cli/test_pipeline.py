@@ -12,6 +12,7 @@ import torch
 
 import didi_cli
 from conftest import Result
+from didi_cli.planner import DiffuserPlanner
 from didi_cli.store import Store
 from didi_cli.train.loop import read_metrics
 
@@ -117,6 +118,57 @@ def test_baselines_publish_skills_that_evaluate_like_didi(
     assert ev.json()["metrics"]["skills"] == skills
     lib = didi_cli.load_skills(ref, store=store)
     assert lib.num_skills == skills
+
+
+@pytest.mark.parametrize("method", ["vae-di", "vae-di-fixed"])
+def test_vae_baselines_distil_a_vae_prior(didi: Didi, store: Path, prior: str, method: str) -> None:
+    vae = didi(
+        "train-prior",
+        "--dataset",
+        "dataset/push-t-mix",
+        "--steps",
+        "10",
+        "--json",
+        *sets("model=vae", "horizon=8", "latent_dim=4", "vae_hidden=32", *SMALL_RUN),
+    )
+    assert vae.code == 0, vae.stderr
+    assert vae.json()["artifact"] == "prior/push-t-mix-vae@v1"
+    args = ("train-skills", "--steps", "6", "--json", "--set", f"method={method}", *TINY_SKILLS)
+    wrong = didi(*args, "--prior", prior)
+    assert wrong.code == 2 and "distils a vae prior" in wrong.stderr
+    trained = didi(*args, "--prior", "prior/push-t-mix-vae")
+    assert trained.code == 0, trained.stderr
+    assert trained.json()["artifact"] == f"skills/push-t-mix-vae-{method}@v1"
+    assert "loss/prior_reg" in trained.json()["metrics"]
+    ev = didi("evaluate", "-", "--samples", "4", "--episodes", "0", "--json", stdin=trained.stdout)
+    assert ev.code == 0, ev.stderr
+    reverse = didi("train-skills", "--prior", "prior/push-t-mix-vae", "--steps", "1", *TINY_SKILLS)
+    assert reverse.code == 2 and "distils a diffusion prior" in reverse.stderr
+
+
+def test_diffuser_plans_toward_a_didi_artifacts_skills(didi: Didi, store: Path, prior: str) -> None:
+    guide = didi("train-skills", "--prior", prior, "--skills", "3", "--steps", "4", *TINY_SKILLS)
+    assert guide.code == 0, guide.stderr
+    args = ("train-skills", "--prior", prior, "--json", "--set", "method=diffuser")
+    unguided = didi(*args)
+    assert unguided.code == 2 and "--set guide=skills/NAME" in unguided.stderr
+    planner_sets = sets("guide=skills/push-t-mix", "planner.plans=2", "planner.steps=3")
+    trained = didi(*args, *planner_sets)
+    assert trained.code == 0, trained.stderr
+    ref = trained.json()["artifact"]
+    assert ref == "skills/push-t-mix-diffuser@v1"
+    artifact = Store(store).resolve(ref)
+    assert {p.role for p in artifact.manifest.parents} == {"prior", "guide", "dataset"}
+    lib = didi_cli.load_skills(ref, store=store)
+    assert isinstance(lib, DiffuserPlanner) and lib.num_skills == 3
+    assert lib.config.plans == 2
+    start = np.array([100.0, 200.0, 300.0, 250.0, 1.0], dtype=np.float32)
+    assert lib.act(start, 1).shape == (2,)
+    ev = didi("evaluate", ref, "--samples", "3", "--episodes", "1", "--json")
+    assert ev.code == 0, ev.stderr
+    out = ev.json()
+    assert out["metrics"]["skills"] == 3 and "success_rate" not in out["metrics"]
+    assert "planner_episodes" in out["notes"]["rollouts"]
 
 
 def test_several_skills_give_one_comparison_table(didi: Didi, store: Path, prior: str) -> None:

@@ -54,7 +54,8 @@ def train_prior(
     store: StoreOpt = None,
     json_: JsonOpt = False,
 ) -> None:
-    """Train the diffusion prior on dataset segments (publishes prior/NAME)."""
+    """Train the diffusion prior on dataset segments (publishes prior/NAME); --set model=vae
+    trains the trajectory VAE of the VAE-DI baselines."""
     from didi_cli.models.diffusion import PriorConfig
     from didi_cli.train.prior import train_prior as run
 
@@ -87,7 +88,8 @@ def train_skills(
     store: StoreOpt = None,
     json_: JsonOpt = False,
 ) -> None:
-    """Train K diverse skills against a frozen prior (publishes skills/NAME)."""
+    """Train K diverse skills against a frozen prior (publishes skills/NAME); --set method=
+    kmeans-di|vae-di|vae-di-fixed|diffuser|single builds a baseline instead."""
     from didi_cli.train.didi import SkillConfig
     from didi_cli.train.didi import train_skills as run
 

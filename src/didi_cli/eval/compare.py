@@ -33,10 +33,14 @@ class Group:
 
 
 def group_key(skills: Artifact) -> tuple[str, str, str]:
-    """(dataset name, method, the rest of the config): runs that differ only in seed share it."""
+    """(dataset name, method, the rest of the config): runs that differ only in seed share it.
+
+    The prior and guide references are left out too: a prior (or DIDI guide) trained
+    per seed is part of that seed's run.
+    """
     config = skills.manifest.config
     dataset = str(config.get("dataset", "?")).split("@")[0].removeprefix("dataset/")
-    rest = {k: v for k, v in config.items() if k not in ("seed", "dataset")}
+    rest = {k: v for k, v in config.items() if k not in ("seed", "dataset", "prior", "guide")}
     return dataset, str(config.get("method", "didi")), json.dumps(rest, sort_keys=True)
 
 

@@ -10,7 +10,7 @@ import numpy as np
 import numpy.typing as npt
 from pydantic import Field
 
-from didi_cli.api import Skills
+from didi_cli.api import Behaviour, open_behaviour
 from didi_cli.config import Config
 from didi_cli.data.episodes import read_eval_labels
 from didi_cli.data.windows import Segments, make_segments
@@ -28,6 +28,8 @@ class EvalConfig(Config):
     starts: Literal["initial", "any"] = "initial"
     stride: int = Field(default=4, gt=0)
     episodes: int = Field(default=4, ge=0)
+    # a planner (method=diffuser) takes seconds per action: no rollouts unless asked
+    planner_episodes: int = Field(default=0, ge=0)
     max_steps: int | None = Field(default=None, gt=0)
     repeats: int = Field(default=20, gt=0)
     seed: int = 0
@@ -94,7 +96,9 @@ def evaluate(
             f"unknown metric {', '.join(sorted(unknown))}", hint=f"choose from {', '.join(METRICS)}"
         )
     want = wanted or set(METRICS)
-    skills = Skills(artifact)
+    skills = open_behaviour(store, artifact)
+    planner = artifact.manifest.config.get("method") == "diffuser"
+    episodes = config.planner_episodes if planner else config.episodes
     c = artifact.manifest.config
     prior = store.resolve(str(c["prior"]))
     dataset = store.resolve(str(c["dataset"]))
@@ -159,10 +163,12 @@ def evaluate(
             notes,
         )
     results: list[Rollouts] = []
-    if "rollouts" in want and config.episodes > 0 and can_simulate(view.env_id):
+    if "rollouts" in want and episodes > 0 and can_simulate(view.env_id):
         assert view.env_id is not None
-        results = _rollouts(skills, view, starts, config, labels, out, per_skill)
+        results = _rollouts(skills, view, starts[:episodes], config, labels, out, per_skill)
         notes["env"] = view.env_id
+    elif planner and config.episodes > 0:
+        notes["rollouts"] = "skipped for a planner; --set planner_episodes=N runs them"
     return Evaluation(out, per_skill, notes, starts, segments, results, real)
 
 
@@ -249,7 +255,7 @@ def _modes(
 
 
 def _rollouts(
-    skills: Skills,
+    skills: Behaviour,
     view: DatasetView,
     starts: np.ndarray,
     config: EvalConfig,
@@ -264,7 +270,7 @@ def _rollouts(
             skills,
             i,
             view.env_id,
-            starts[: config.episodes],
+            starts,
             max_steps=config.max_steps,
             seed=config.seed,
         )

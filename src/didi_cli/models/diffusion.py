@@ -20,8 +20,13 @@ from didi_cli.models.normalizer import Normalizer
 
 
 class PriorConfig(Config):
-    """Hyperparameters of ``didi train-prior`` (``--set`` keys)."""
+    """Hyperparameters of ``didi train-prior`` (``--set`` keys).
 
+    ``model = "vae"`` trains the trajectory VAE of the VAE-DI baselines instead of the
+    DDPM; it reads horizon, latent_dim, vae_hidden, kl_weight and the optimiser keys.
+    """
+
+    model: Literal["diffusion", "vae"] = "diffusion"
     horizon: int = Field(default=32, gt=1)
     channels: int = Field(default=32, gt=0)
     dim_mults: tuple[int, ...] = (1, 2, 4)
@@ -35,6 +40,9 @@ class PriorConfig(Config):
     val_every: int = Field(default=500, gt=0)
     checkpoint_every: int = Field(default=500, gt=0)
     sample_steps: int = Field(default=20, gt=0)
+    latent_dim: int = Field(default=16, gt=0)
+    vae_hidden: int = Field(default=512, gt=0)
+    kl_weight: float = Field(default=0.05, ge=0.0)  # a decoder variance of 0.025 per element
     seed: int = 0
 
 

@@ -15,10 +15,16 @@ x0-predicting prior the one-step SNR-weighted form is the paper's epsilon loss.
 once, before training, for ``bank_states`` start states). Local denoising only keeps a
 segment near the data; the nearest whole sample also pulls each skill onto one of the
 prior's modes rather than between them.
+
+The VAE-DI baselines are this objective with a trajectory VAE as the prior: the target is
+decoder(encoder(tau)) for ``vae-di`` and decoder(v), v ~ N(0, I), for ``vae-di-fixed``.
+``diffuser`` trains nothing: it publishes a planner over the prior, guided by the
+discriminator of a DIDI skills artifact (``guide``).
 """
 
 from __future__ import annotations
 
+import shutil
 from typing import Literal
 
 import numpy as np
@@ -31,6 +37,8 @@ from didi_cli.data.windows import make_segments
 from didi_cli.errors import UsageError
 from didi_cli.models.diffusion import DiffusionPrior
 from didi_cli.models.skills import Discriminator, RewardModel, SkillPolicy
+from didi_cli.models.vae import TrajectoryVAE
+from didi_cli.planner import PlannerConfig
 from didi_cli.store import Artifact, Store
 from didi_cli.train.baselines import ImitationObjective, assign, segment_clusters
 from didi_cli.train.loop import (
@@ -42,7 +50,14 @@ from didi_cli.train.loop import (
     seed_everything,
     train,
 )
-from didi_cli.train.prior import DatasetView, SegmentBatches, load_prior, open_dataset
+from didi_cli.train.prior import (
+    DatasetView,
+    Prior,
+    SegmentBatches,
+    load_diffusion_prior,
+    load_prior,
+    open_dataset,
+)
 
 POLICY_FILE = "policy.pt"
 DISCRIMINATOR_FILE = "discriminator.pt"
@@ -60,7 +75,7 @@ class SkillConfig(Config):
     one sample, 0.6 drifts further from the data).
     """
 
-    method: Literal["didi", "kmeans-di", "single"] = "didi"
+    method: Literal["didi", "kmeans-di", "vae-di", "vae-di-fixed", "diffuser", "single"] = "didi"
     skills: int = Field(default=4, ge=1)
     channels: int = Field(default=32, gt=0)
     dim_mults: tuple[int, ...] = (1, 2, 4)
@@ -86,13 +101,26 @@ class SkillConfig(Config):
     steps: int = Field(default=1500, gt=0)
     val_every: int = Field(default=250, gt=0)
     checkpoint_every: int = Field(default=250, gt=0)
+    guide: str | None = None  # diffuser: the DIDI skills artifact whose discriminator guides
+    planner: PlannerConfig = PlannerConfig()  # diffuser: the planner's settings
     seed: int = 0
+
+
+# which prior each method distils (None: the prior's dataset and normaliser only)
+PRIOR_MODEL: dict[str, str | None] = {
+    "didi": "diffusion",
+    "diffuser": "diffusion",
+    "vae-di": "vae",
+    "vae-di-fixed": "vae",
+    "kmeans-di": None,
+    "single": None,
+}
 
 
 class DIDIObjective:
     def __init__(
         self,
-        prior: DiffusionPrior,
+        prior: Prior,
         policy: SkillPolicy,
         disc: Discriminator,
         reward: RewardModel | None,
@@ -111,7 +139,7 @@ class DIDIObjective:
         self.reward_batches = reward_batches
         self.bank: torch.Tensor | None = None
         self.val_bank: torch.Tensor | None = None
-        if config.prior_target == "nearest-sample":
+        if isinstance(prior, DiffusionPrior) and config.prior_target == "nearest-sample":
             # the policy trains on the bank's start states only, each with its samples
             starts, self.bank = self._sample_bank(starts, config.bank_states, config.seed)
             val_starts, self.val_bank = self._sample_bank(val_starts, 256, config.seed + 1)
@@ -167,7 +195,15 @@ class DIDIObjective:
         bank: (B, S, H, D) prior samples at each row's start state, for "nearest-sample".
         """
         c, prior = self.config, self.prior
-        b, big_n = segment.shape[0], prior.num_steps
+        b = segment.shape[0]
+        if isinstance(prior, TrajectoryVAE):
+            with torch.no_grad():
+                if c.method == "vae-di":
+                    target = prior.reconstruct(segment.detach())
+                else:
+                    target = prior.sample(state)
+            return target, torch.ones(b, device=segment.device)
+        big_n = prior.num_steps
         if bank is not None:
             dist = ((bank - segment.detach()[:, None]) ** 2).sum(dim=(2, 3))
             nearest = bank[torch.arange(b, device=bank.device), dist.argmin(dim=1)]
@@ -288,9 +324,18 @@ def train_skills(
         )
     suffix = "" if config.method == "didi" else f"-{config.method}"
     name = name or prior_artifact.manifest.name + suffix
+    if config.method == "diffuser":
+        return _publish_planner(store, prior_artifact, config, name)
     dev = resolve_device(device)
     seed_everything(config.seed)
     prior = load_prior(prior_artifact).to(dev).requires_grad_(False)
+    wanted = PRIOR_MODEL[config.method]
+    model = "vae" if isinstance(prior, TrajectoryVAE) else "diffusion"
+    if wanted is not None and model != wanted:
+        raise UsageError(
+            f"method {config.method} distils a {wanted} prior; {prior_artifact.ref} is {model}",
+            hint=f"train one with didi train-prior --set model={wanted}",
+        )
     pc = prior_artifact.manifest.config
     dataset = store.resolve(str(pc["dataset"]))
     view = open_dataset(dataset, float(pc["val_fraction"]), int(pc["seed"]))
@@ -308,7 +353,7 @@ def train_skills(
     policy.normalizer.load_state_dict(prior.normalizer.state_dict())
     policy.to(dev)
     objective: DIDIObjective | ImitationObjective
-    if config.method == "didi":
+    if wanted is not None:
         objective = _didi_objective(prior, policy, view, config, dev)
     else:
         objective = _imitation_objective(policy, view, config, dev)
@@ -353,8 +398,52 @@ def train_skills(
     )
 
 
+def _publish_planner(
+    store: Store, prior_artifact: Artifact, config: SkillConfig, name: str
+) -> Artifact:
+    """method=diffuser: a skills artifact that plans with the prior toward a DIDI artifact's
+    skills. It holds the guide's discriminator, so it reloads from itself and its prior."""
+    if config.guide is None:
+        raise UsageError(
+            "method=diffuser plans toward the skills of a DIDI skills artifact",
+            hint="add --set guide=skills/NAME (trained with --prior " + prior_artifact.ref + ")",
+        )
+    load_diffusion_prior(prior_artifact, "method=diffuser")
+    guide = store.resolve(config.guide)
+    gc = guide.manifest.config
+    if guide.manifest.kind != "skills" or gc.get("method") != "didi":
+        raise UsageError(
+            f"{guide.ref} is not a DIDI skills artifact", hint="pass --set guide=skills/NAME"
+        )
+    if store.resolve(str(gc["prior"])).path != prior_artifact.path:
+        raise UsageError(
+            f"{guide.ref} was trained against {gc['prior']}, not {prior_artifact.ref}",
+            hint=f"pass --prior {gc['prior']}",
+        )
+    keep = ("skills", "obs_dim", "act_dim", "horizon", "disc_hidden", "disc_start", "dataset")
+    run_config = {
+        **config.model_dump(mode="json"),
+        **{key: gc[key] for key in keep if key in gc},
+        "prior": prior_artifact.ref,
+        "guide": guide.ref,
+        "skill_encoding": "one-hot",
+    }
+    with store.draft("skills", name) as draft:
+        shutil.copy(guide.file(DISCRIMINATOR_FILE), draft.dir / DISCRIMINATOR_FILE)
+        draft.config = run_config
+        draft.parents = [
+            prior_artifact.as_parent("prior"),
+            guide.as_parent("guide"),
+            store.resolve(str(gc["dataset"])).as_parent("dataset"),
+        ]
+        draft.metrics = {}
+        draft.info = {"env": guide.manifest.info.get("env")}
+    assert draft.artifact is not None
+    return draft.artifact
+
+
 def _didi_objective(
-    prior: DiffusionPrior,
+    prior: Prior,
     policy: SkillPolicy,
     view: DatasetView,
     config: SkillConfig,

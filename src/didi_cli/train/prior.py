@@ -14,6 +14,7 @@ from didi_cli.data.windows import Segments, make_segments, split_episodes
 from didi_cli.errors import UsageError
 from didi_cli.models.diffusion import DiffusionPrior, PriorConfig
 from didi_cli.models.normalizer import Normalizer
+from didi_cli.models.vae import TrajectoryVAE
 from didi_cli.store import Artifact, Store
 from didi_cli.train.loop import (
     Progress,
@@ -26,6 +27,14 @@ from didi_cli.train.loop import (
 )
 
 MODEL_FILE = "model.pt"
+
+Prior = DiffusionPrior | TrajectoryVAE
+
+
+def build_prior(obs_dim: int, act_dim: int, config: PriorConfig) -> Prior:
+    if config.model == "vae":
+        return TrajectoryVAE(obs_dim, act_dim, config)
+    return DiffusionPrior(obs_dim, act_dim, config)
 
 
 @torch.no_grad()
@@ -57,7 +66,7 @@ class SegmentBatches:
 class PriorObjective:
     def __init__(
         self,
-        model: DiffusionPrior,
+        model: Prior,
         train_batches: SegmentBatches,
         val_batches: SegmentBatches | None,
         config: PriorConfig,
@@ -135,15 +144,16 @@ def train_prior(
     fresh: bool = False,
     progress: Progress | None = None,
 ) -> Artifact:
-    """Trains a diffusion prior on ``dataset`` and publishes ``prior/<name>``."""
-    name = name or dataset.manifest.name
+    """Trains a prior on ``dataset`` and publishes ``prior/<name>`` (``<dataset>`` for a
+    diffusion prior, ``<dataset>-vae`` for a VAE)."""
+    name = name or dataset.manifest.name + ("-vae" if config.model == "vae" else "")
     dev = resolve_device(device)
     seed_everything(config.seed)
     view = open_dataset(dataset, config.val_fraction, config.seed)
     segments = make_segments(view.episodes, config.horizon)
     train_segments = segments.subset(view.train_ids)
     val_segments = segments.subset(view.val_ids) if len(view.val_ids) else None
-    model = DiffusionPrior(view.episodes.obs_dim, view.episodes.act_dim, config)
+    model = build_prior(view.episodes.obs_dim, view.episodes.act_dim, config)
     model.normalizer.load_state_dict(Normalizer.fit(train_segments.rows).state_dict())
     model.to(dev)
     objective = PriorObjective(
@@ -196,12 +206,23 @@ def prior_run_config(dataset: Artifact, view: DatasetView, config: PriorConfig) 
     }
 
 
-def load_prior(artifact: Artifact) -> DiffusionPrior:
-    """Rebuilds a prior from its artifact alone (config + state dict)."""
+def load_prior(artifact: Artifact) -> Prior:
+    """Rebuilds a prior (diffusion or VAE) from its artifact alone (config + state dict)."""
     c = artifact.manifest.config
     config = PriorConfig.model_validate(
         {k: v for k, v in c.items() if k in PriorConfig.model_fields}
     )
-    model = DiffusionPrior(int(c["obs_dim"]), int(c["act_dim"]), config)
+    model = build_prior(int(c["obs_dim"]), int(c["act_dim"]), config)
     model.load_state_dict(load_weights(artifact.file(MODEL_FILE)))
     return model.eval()
+
+
+def load_diffusion_prior(artifact: Artifact, purpose: str) -> DiffusionPrior:
+    """load_prior, refusing a VAE prior with a message that names ``purpose``."""
+    prior = load_prior(artifact)
+    if not isinstance(prior, DiffusionPrior):
+        raise UsageError(
+            f"{artifact.ref} is a VAE prior; {purpose} needs a diffusion prior",
+            hint="train one with didi train-prior (model=diffusion, the default)",
+        )
+    return prior
