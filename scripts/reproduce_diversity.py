@@ -1,0 +1,285 @@
+"""Reproduces results/diversity.md: every method on the four Push datasets, three seeds.
+
+Runs the ``didi`` commands themselves (each one is written down with the results):
+
+    fetch-data D                       (pusht-human from the local copy when present)
+    train-prior --dataset dataset/D                      -> prior/D      (diffusion)
+    train-prior --dataset dataset/D --set model=vae      -> prior/D-vae
+    train-skills --prior prior/D     --set method=didi|kmeans-di|single --seed S
+    train-skills --prior prior/D-vae --set method=vae-di|vae-di-fixed   --seed S
+    train-skills --prior prior/D --set method=diffuser --set guide=skills/D-didi-sS
+    evaluate <every skills artifact of D>               -> comparison/D
+
+then writes the table (mean ± std over seeds), the machine and the time it took, and
+copies each comparison's figures next to it. The priors are trained once per dataset;
+the seeds are those of the skill stage. Finished artifacts are kept, so a rerun after an
+interruption skips them and resumes the run that was cut.
+
+    python scripts/reproduce_diversity.py --store runs/diversity
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import time
+from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+DATASETS = ("push-t-mix", "push-f-mix", "push-7-mix", "pusht-human")
+PUSHT_HUMAN = ROOT.parent / "shared" / "datasets" / "pusht_cchi_v7_replay.zarr"
+METHODS = ("didi", "kmeans-di", "vae-di", "vae-di-fixed", "diffuser", "single")
+COLUMNS = (
+    ("diversity", "diversity"),
+    ("skill_diversity", "skill diversity"),
+    ("multimodality", "multimodality"),
+    ("discriminability", "discriminability"),
+    ("in_distribution_ratio", "in-distribution ratio"),
+    ("success_rate", "rollout success"),
+)
+RATIO_LIMIT = 1.5  # a diverse method that left the data behind does not count
+
+
+@dataclass(frozen=True)
+class Job:
+    kind: str  # the artifact it publishes: kind/name
+    name: str
+    args: tuple[str, ...]
+
+    @property
+    def ref(self) -> str:
+        return f"{self.kind}/{self.name}"
+
+
+class Runner:
+    def __init__(self, store: Path, jobs: int) -> None:
+        self.store, self.jobs = store, jobs
+        self.logs = store / ".logs"
+        self.logs.mkdir(parents=True, exist_ok=True)
+        self.commands: list[str] = []
+
+    def done(self, job: Job) -> bool:
+        base = self.store / job.kind / job.name
+        return base.is_dir() and any((v / "manifest.json").is_file() for v in base.iterdir())
+
+    def env(self) -> dict[str, str]:
+        """The jobs share the cores: each gets its part of them."""
+        threads = str(max(1, (os.cpu_count() or 1) // self.jobs))
+        return {**os.environ, "OMP_NUM_THREADS": threads, "MKL_NUM_THREADS": threads}
+
+    def run(self, job: Job) -> None:
+        args = list(job.args)
+        if self.done(job):
+            return
+        if (self.store / ".runs" / f"{job.kind}-{job.name}").is_dir():
+            args.append("--resume")  # a run cut by an interruption continues
+        cmd = [sys.executable, "-m", "didi_cli", *args, "--store", str(self.store)]
+        env = self.env()
+        log = self.logs / f"{job.kind}-{job.name}.log"
+        with log.open("w") as out:
+            code = subprocess.run(cmd, stdout=out, stderr=subprocess.STDOUT, env=env).returncode
+        if code != 0:
+            tail = log.read_text().strip().splitlines()[-1:] or ["(no output)"]
+            raise SystemExit(f"didi {' '.join(args[:3])} failed ({code}): {tail[0]}; log: {log}")
+
+    def stage(self, jobs: Sequence[Job]) -> float:
+        """Runs the jobs, ``self.jobs`` at a time; returns the seconds it took."""
+        start = time.time()
+        self.commands += [" ".join(("didi", *j.args)) for j in jobs]
+        with ThreadPoolExecutor(self.jobs) as pool:
+            list(pool.map(self.run, jobs))
+        return time.time() - start
+
+    def output(self, *args: str) -> dict[str, Any]:
+        cmd = [sys.executable, "-m", "didi_cli", *args, "--store", str(self.store), "--json"]
+        self.commands.append(" ".join(("didi", *args)))
+        done = subprocess.run(cmd, capture_output=True, text=True, env=self.env())
+        if done.returncode != 0:
+            raise SystemExit(f"didi {' '.join(args[:2])} failed: {done.stderr.strip()}")
+        result: dict[str, Any] = json.loads(done.stdout)
+        return result
+
+
+def fetch_job(dataset: str) -> Job:
+    source = (
+        ("--from", str(PUSHT_HUMAN)) if dataset == "pusht-human" and PUSHT_HUMAN.exists() else ()
+    )
+    return Job("dataset", dataset, ("fetch-data", dataset, *source))
+
+
+def prior_jobs(dataset: str, steps: int) -> list[Job]:
+    common = ("train-prior", "--dataset", f"dataset/{dataset}", "--steps", str(steps))
+    return [
+        Job("prior", dataset, (*common, "--name", dataset)),
+        Job("prior", f"{dataset}-vae", (*common, "--name", f"{dataset}-vae", "--set", "model=vae")),
+    ]
+
+
+def skill_job(dataset: str, method: str, seed: int, steps: int, skills: int, plans: int) -> Job:
+    name = f"{dataset}-{method}-s{seed}"
+    prior = f"prior/{dataset}-vae" if method.startswith("vae-di") else f"prior/{dataset}"
+    args = ["train-skills", "--prior", prior, "--name", name, "--seed", str(seed)]
+    args += ["--skills", str(skills), "--steps", str(steps), "--set", f"method={method}"]
+    if method == "diffuser":
+        args += ["--set", f"guide=skills/{dataset}-didi-s{seed}"]
+        args += ["--set", f"planner.plans={plans}"]
+    return Job("skills", name, tuple(args))
+
+
+def fmt(mean: float | None, std: float | None) -> str:
+    return "-" if mean is None else f"{mean:.2f} ± {std or 0.0:.2f}"
+
+
+@dataclass(frozen=True)
+class Row:
+    """One method's line of a comparison: means and spreads over its seeds."""
+
+    method: str
+    mean: dict[str, float]
+    std: dict[str, float]
+
+
+def verdict(rows: list[Row]) -> str:
+    """Is DIDI's mean diversity ahead of every other method's, and is DIDI in the data?"""
+    didi = next((r for r in rows if r.method == "didi"), None)
+    if didi is None:
+        return "no DIDI run"
+    behind = [
+        r.method for r in rows if r is not didi and r.mean["diversity"] >= didi.mean["diversity"]
+    ]
+    ratio = didi.mean.get("in_distribution_ratio", float("inf"))
+    where = "within" if ratio <= RATIO_LIMIT else "beyond"
+    ahead = (
+        f"DIDI behind {', '.join(behind)} on diversity"
+        if behind
+        else "DIDI ahead of every baseline on diversity"
+    )
+    return f"{ahead}; its in-distribution ratio {ratio:.2f} is {where} {RATIO_LIMIT}x"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--store", type=Path, default=Path("runs/diversity"))
+    parser.add_argument("--out", type=Path, default=ROOT / "results")
+    parser.add_argument("--datasets", nargs="+", default=list(DATASETS))
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    parser.add_argument("--skills", type=int, default=4, help="K (the mixtures have 4 strategies)")
+    parser.add_argument("--prior-steps", type=int, default=3000)
+    parser.add_argument("--skill-steps", type=int, default=1500)
+    parser.add_argument("--plans", type=int, default=8, help="the Diffuser planner's batch")
+    parser.add_argument("--jobs", type=int, default=2, help="commands run at once")
+    args = parser.parse_args()
+    started = time.time()
+    runner = Runner(args.store.resolve(), args.jobs)
+    timings = {"data": runner.stage([fetch_job(d) for d in args.datasets])}
+    timings["priors"] = runner.stage(
+        [j for d in args.datasets for j in prior_jobs(d, args.prior_steps)]
+    )
+
+    def skills(methods: Sequence[str]) -> list[Job]:
+        return [
+            skill_job(d, m, s, args.skill_steps, args.skills, args.plans)
+            for d in args.datasets
+            for s in args.seeds
+            for m in methods
+        ]
+
+    timings["skills"] = runner.stage(skills([m for m in METHODS if m != "diffuser"]))
+    timings["diffuser"] = runner.stage(skills(["diffuser"]))  # guided by the DIDI runs
+    evaluated = time.time()
+
+    def compare(dataset: str) -> dict[str, Any]:
+        return runner.output(
+            "evaluate", *[f"skills/{dataset}-{m}-s{s}" for m in METHODS for s in args.seeds]
+        )
+
+    with ThreadPoolExecutor(args.jobs) as pool:
+        comparisons = dict(zip(args.datasets, pool.map(compare, args.datasets), strict=True))
+    timings["evaluation"] = time.time() - evaluated
+    write_report(args, runner, comparisons, timings, time.time() - started)
+
+
+def write_report(
+    args: argparse.Namespace,
+    runner: Runner,
+    comparisons: dict[str, dict[str, Any]],
+    timings: dict[str, float],
+    total: float,
+) -> None:
+    figures = args.out / "figures"
+    figures.mkdir(parents=True, exist_ok=True)
+    lines = [
+        "# Diversity of the skills: DIDI against its baselines",
+        "",
+        f"Command: `python scripts/{Path(__file__).name} {' '.join(sys.argv[1:])}`",
+        "",
+        f"Code: didi at commit {_commit()}.",
+        "",
+        f"Machine: {platform.machine()}, {os.cpu_count()} CPU cores, no GPU; "
+        f"{args.jobs} commands at a time. Took {total / 60:.0f} min ("
+        + ", ".join(f"{k} {v / 60:.1f} min" for k, v in timings.items())
+        + ").",
+        "",
+        f"K = {args.skills} skills, seeds {', '.join(map(str, args.seeds))} (of the skill"
+        f" stage; one prior per dataset, {args.prior_steps} steps), {args.skill_steps} steps"
+        f" per skill run, the Diffuser planner with {args.plans} plans and 20 guided steps."
+        " Evaluated from 32 initial states of held-out episodes (`didi evaluate`'s defaults);"
+        " features: the displacement of each state from the first, every 4th step, in units"
+        " of the data's standard deviation. diversity: mean distance between random pairs of"
+        " generated segments (Action2Motion); skill diversity: between the K skills from"
+        " one state; discriminability: a classifier trained fresh on generated segments,"
+        " scored on held-out start states; in-distribution ratio: distance to the nearest"
+        " real segment, over the data's own (<= 1.5 counts as in the data).",
+        "",
+    ]
+    for dataset, result in comparisons.items():
+        rows = [Row(str(g["method"]), g["mean"], g["std"]) for g in result["groups"]]
+        first = runner.store / ref_path(str(result["evaluations"][0]))
+        data_div = json.loads(first.read_text())["metrics"]["data_diversity"]
+        lines += [
+            f"## {dataset}",
+            "",
+            f"{verdict(rows)}. The data's own diversity: {data_div:.2f}.",
+            "",
+        ]
+        lines.append("| method | " + " | ".join(label for _, label in COLUMNS) + " |")
+        lines.append("|---" * (len(COLUMNS) + 1) + "|")
+        for r in rows:
+            cells = [fmt(r.mean.get(k), r.std.get(k)) for k, _ in COLUMNS]
+            lines.append(f"| {r.method} | " + " | ".join(cells) + " |")
+        for png in sorted(Path(str(result["figure"])).parent.glob("*.png")):
+            target = figures / f"diversity-{dataset}-{png.name}"
+            shutil.copy(png, target)
+            lines += ["", f"![{png.stem}](figures/{target.name})"]
+        lines.append("")
+    lines += ["## Commands", "", "```", *runner.commands, "```", ""]
+    (args.out / "diversity.md").write_text("\n".join(lines))
+    print(f"wrote {args.out / 'diversity.md'} in {total / 60:.1f} min")
+
+
+def _commit() -> str:
+    done = subprocess.run(
+        ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=ROOT
+    )
+    return done.stdout.strip() or "unknown"
+
+
+def ref_path(ref: str) -> Path:
+    """kind/name@vN -> kind/name/vN/manifest.json inside the store."""
+    name, _, version = ref.partition("@")
+    return Path(name) / version / "manifest.json"
+
+
+if __name__ == "__main__":
+    main()
