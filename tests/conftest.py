@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from didi_cli.cli import main
-from helpers import episode_arrays, write_d4rl
+from helpers import TINY_PRIOR, episode_arrays, write_d4rl
 
 try:  # the pymunk-6 compatibility run in CI tests the envs without torch
     import torch
@@ -71,3 +71,15 @@ def didi(
 def d4rl_file(tmp_path: Path) -> Iterator[tuple[Path, dict[str, np.ndarray]]]:
     arrays = episode_arrays([5, 7, 4])
     yield write_d4rl(tmp_path / "toy-d4rl.hdf5", arrays), arrays
+
+
+@pytest.fixture
+def prior(didi: Callable[..., Result], store: Path) -> str:
+    """A tiny prior on 8 generated push-t-mix episodes: prior/push-t-mix@v1."""
+    data = didi("fetch-data", "push-t-mix", "--set", "episodes=8", "--json")
+    assert data.code == 0, data.stderr
+    trained = didi(
+        "train-prior", "--dataset", "-", "--steps", "10", "--json", *TINY_PRIOR, stdin=data.stdout
+    )
+    assert trained.code == 0, trained.stderr
+    return str(trained.json()["artifact"])

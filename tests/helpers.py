@@ -124,3 +124,13 @@ class Server:
         self.httpd = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
         self.url = f"http://127.0.0.1:{self.httpd.server_address[1]}/data/file.hdf5"
         threading.Thread(target=self.httpd.serve_forever, daemon=True).start()
+
+
+def sets(*pairs: str) -> list[str]:
+    """["--set", pair, ...] for each key=value pair."""
+    return [arg for pair in pairs for arg in ("--set", pair)]
+
+
+SMALL_RUN = ("batch_size=16", "val_every=5", "checkpoint_every=5")
+TINY_PRIOR = sets("horizon=8", "channels=8", "dim_mults=[1, 2]", "diffusion_steps=10", *SMALL_RUN)
+TINY_SKILLS = sets("channels=8", "dim_mults=[1, 2]", *SMALL_RUN, "disc_hidden=16", "target_steps=2")

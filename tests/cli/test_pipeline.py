@@ -15,29 +15,9 @@ from conftest import Result
 from didi_cli.planner import DiffuserPlanner
 from didi_cli.store import Store
 from didi_cli.train.loop import read_metrics
+from helpers import SMALL_RUN, TINY_SKILLS, sets
 
 Didi = Callable[..., Result]
-
-
-def sets(*pairs: str) -> list[str]:
-    """["--set", pair, ...] for each key=value pair."""
-    return [arg for pair in pairs for arg in ("--set", pair)]
-
-
-SMALL_RUN = ("batch_size=16", "val_every=5", "checkpoint_every=5")
-TINY_PRIOR = sets("horizon=8", "channels=8", "dim_mults=[1, 2]", "diffusion_steps=10", *SMALL_RUN)
-TINY_SKILLS = sets("channels=8", "dim_mults=[1, 2]", *SMALL_RUN, "disc_hidden=16", "target_steps=2")
-
-
-@pytest.fixture
-def prior(didi: Didi, store: Path) -> str:
-    data = didi("fetch-data", "push-t-mix", "--set", "episodes=8", "--json")
-    assert data.code == 0, data.stderr
-    trained = didi(
-        "train-prior", "--dataset", "-", "--steps", "10", "--json", *TINY_PRIOR, stdin=data.stdout
-    )
-    assert trained.code == 0, trained.stderr
-    return str(trained.json()["artifact"])
 
 
 def test_chain_through_pipes_and_python_api(

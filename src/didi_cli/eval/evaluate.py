@@ -54,16 +54,25 @@ def _with_ci(name: str, values: list[float], out: dict[str, float]) -> None:
     )
 
 
-def _pick_starts(
-    view: DatasetView, horizon: int, config: EvalConfig, rng: np.random.Generator
+def skills_view(store: Store, artifact: Artifact) -> DatasetView:
+    """The dataset a skills artifact was trained on, split as its prior split it."""
+    prior = store.resolve(str(artifact.manifest.config["prior"]))
+    dataset = store.resolve(str(artifact.manifest.config["dataset"]))
+    c = prior.manifest.config
+    return open_dataset(dataset, float(c["val_fraction"]), int(c["seed"]))
+
+
+def pick_starts(
+    view: DatasetView, horizon: int, starts: str, samples: int, rng: np.random.Generator
 ) -> tuple[npt.NDArray[np.int64], str]:
-    """Row indices of M start states with H steps of data after them; held-out episodes first."""
+    """Row indices of ``samples`` start states ("initial" of an episode, or "any") with
+    ``horizon`` steps of data after them; held-out episodes first."""
     ep = view.episodes
     long_enough = (ep.episode_ends - ep.episode_starts) >= horizon
     pools = []
     for ids in (view.val_ids, view.train_ids):
         ids = ids[long_enough[ids]]
-        if config.starts == "initial":
+        if starts == "initial":
             rows = ep.episode_starts[ids]
         else:
             rows = (
@@ -74,11 +83,11 @@ def _pick_starts(
                 else np.zeros(0, np.int64)
             )
         pools.append(rng.permutation(rows))
-    chosen = np.concatenate(pools)[: config.samples]
+    chosen = np.concatenate(pools)[:samples]
     source = (
         "held-out episodes"
-        if len(pools[0]) >= config.samples
-        else f"{min(len(pools[0]), config.samples)} from held-out episodes, the rest from training"
+        if len(pools[0]) >= samples
+        else f"{min(len(pools[0]), samples)} from held-out episodes, the rest from training"
     )
     return chosen.astype(np.int64), source
 
@@ -99,15 +108,11 @@ def evaluate(
     skills = open_behaviour(store, artifact)
     planner = artifact.manifest.config.get("method") == "diffuser"
     episodes = config.planner_episodes if planner else config.episodes
-    c = artifact.manifest.config
-    prior = store.resolve(str(c["prior"]))
-    dataset = store.resolve(str(c["dataset"]))
-    view = open_dataset(
-        dataset, float(prior.manifest.config["val_fraction"]), int(prior.manifest.config["seed"])
-    )
+    view = skills_view(store, artifact)
+    dataset = view.artifact
     ep, h, k = view.episodes, skills.horizon, skills.num_skills
     rng = np.random.default_rng(config.seed)
-    start_rows, start_source = _pick_starts(view, h, config, rng)
+    start_rows, start_source = pick_starts(view, h, config.starts, config.samples, rng)
     starts = ep.observations[start_rows]
     m = len(start_rows)
     segments = np.stack([skills.plan_batch(starts, i) for i in range(k)])  # (K, M, H, D)

@@ -59,7 +59,11 @@ def rollout(
     max_steps: int | None = None,
     seed: int = 0,
 ) -> Rollouts:
-    """One episode per start state, all stepped together so the planner runs batched."""
+    """One episode per start state, all stepped together so the planner runs batched.
+
+    ``skill``: an index or skill vector for the whole episode, or a function of the step
+    t that returns one (a schedule: stitching switches skills mid-episode).
+    """
     envs = [make_env(env_id) for _ in range(len(starts))]
     limit = max_steps or int(envs[0].spec.max_episode_steps or 300)
     obs = []
@@ -80,7 +84,8 @@ def rollout(
         idx = np.flatnonzero(alive)
         if idx.size == 0:
             break
-        actions = np.asarray(planner.act(all_obs[idx, t], skill), dtype=np.float64).reshape(
+        z = skill(t) if callable(skill) else skill
+        actions = np.asarray(planner.act(all_obs[idx, t], z), dtype=np.float64).reshape(
             idx.size, act_dim
         )
         for row, i in enumerate(idx.tolist()):

@@ -78,17 +78,31 @@ class Discriminator(nn.Module):
     With ``with_start`` the first state is an input too (never noised): the same
     displacement can mean different behaviours from different states (walking clockwise
     round a block is a push to the left from one side, to the right from the other).
+    With ``with_actions`` it also reads the segment's (normalised) actions: closed loop
+    executes only the first action of each plan, so skills that differ only in their
+    planned states act alike.
     """
 
     def __init__(
-        self, obs_dim: int, horizon: int, num_skills: int, hidden: int, with_start: bool = False
+        self,
+        obs_dim: int,
+        horizon: int,
+        num_skills: int,
+        hidden: int,
+        with_start: bool = False,
+        *,
+        act_dim: int = 0,
+        with_actions: bool = False,
     ) -> None:
         super().__init__()
-        self.obs_dim, self.with_start = obs_dim, with_start
-        self.net = mlp((horizon - 1 + int(with_start)) * obs_dim, hidden, num_skills)
+        self.obs_dim, self.with_start, self.with_actions = obs_dim, with_start, with_actions
+        width = (horizon - 1 + int(with_start)) * obs_dim + int(with_actions) * horizon * act_dim
+        self.net = mlp(width, hidden, num_skills)
 
     def forward(self, segment: torch.Tensor, noise: float = 0.0) -> torch.Tensor:
         features = displacement_features(segment, self.obs_dim)
+        if self.with_actions:
+            features = torch.cat([features, segment[:, :, self.obs_dim :].flatten(1)], dim=-1)
         if noise > 0:
             features = features + noise * torch.randn_like(features)
         if self.with_start:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -152,3 +153,76 @@ def _save(fig: Any, path: Path, title: str, *, dpi: int) -> Path:
     fig.savefig(path, dpi=dpi)
     plt.close(fig)
     return path
+
+
+def stitch_figure(
+    path: Path,
+    observations: Sequence[npt.NDArray[np.floating]],
+    bounds: list[int],
+    skills: list[int],
+    *,
+    env_id: str | None,
+    labels: list[str],
+    title: str = "",
+) -> Path:
+    """A panel per stitched episode: its path coloured by the skill of each stretch (the
+    colour a skill has in every other figure), a dot at each switch."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from didi_cli.envs import push_shape
+
+    shape = push_shape(env_id)
+    n = len(observations)
+    fig, axes = plt.subplots(1, n, figsize=(3.0 * n, 3.3), squeeze=False, layout="constrained")
+    for ax, obs, label in zip(axes[0], observations, labels, strict=True):
+        pieces = [
+            obs[bounds[j] : min(bounds[j + 1], len(obs) - 1) + 1]
+            for j in range(len(skills))
+            if bounds[j] < len(obs)
+        ]
+        for j, piece in enumerate(pieces):
+            colour = plt.get_cmap("tab10")(skills[j] % 10)
+            _draw_paths(ax, [piece], colour, shape)
+            if j:
+                dims = (2, 3) if shape is not None else (0, 1)
+                ax.plot(*piece[0, list(dims)], "o", color="k", ms=3)
+        ax.set_title(label, fontsize=8)
+    return _save(fig, path, title, dpi=90)
+
+
+def interpolation_figure(
+    path: Path,
+    alphas: npt.NDArray[np.floating],
+    progress: npt.NDArray[np.floating],
+    rollouts: list[Any],
+    *,
+    env_id: str | None,
+    title: str = "",
+) -> Path:
+    """Left: the paths at each alpha from the first start state, coloured from A (alpha 0)
+    to B (alpha 1). Right: each start state's progress from A's outcome to B's, and the
+    mean, against alpha."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from didi_cli.envs import push_shape
+
+    shape = push_shape(env_id)
+    fig, (left, right) = plt.subplots(1, 2, figsize=(7.0, 3.4), layout="constrained")
+    cmap = plt.get_cmap("viridis")
+    for alpha, r in zip(alphas, rollouts, strict=True):
+        _draw_paths(left, [r.observations[0, : r.lengths[0] + 1]], cmap(float(alpha)), shape)
+    left.set_title("first start state, alpha 0 (purple) -> 1 (yellow)", fontsize=8)
+    for e in range(progress.shape[1]):
+        right.plot(alphas, progress[:, e], color="0.7", lw=0.8)
+    right.plot(alphas, progress.mean(1), color="k", lw=2, label="mean")
+    right.plot([0, 1], [0, 1], "--", color="tab:red", lw=0.8, label="linear")
+    right.set_xlabel("alpha")
+    right.set_ylabel("progress from A's outcome to B's")
+    right.legend(fontsize=7)
+    return _save(fig, path, title, dpi=90)

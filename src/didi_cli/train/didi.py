@@ -94,6 +94,7 @@ class SkillConfig(Config):
     disc_noise: float = Field(default=0.45, ge=0.0)
     disc_hidden: int = Field(default=256, gt=0)
     disc_start: bool = False  # the discriminator also sees the segment's first state
+    disc_actions: bool = False  # the discriminator also sees the segment's actions
     starts: Literal["any", "initial"] = "any"
     batch_size: int = Field(default=64, gt=0)
     learning_rate: float = Field(default=1e-3, gt=0.0)  # halves roughness vs 2e-4 (g1)
@@ -420,7 +421,8 @@ def _publish_planner(
             f"{guide.ref} was trained against {gc['prior']}, not {prior_artifact.ref}",
             hint=f"pass --prior {gc['prior']}",
         )
-    keep = ("skills", "obs_dim", "act_dim", "horizon", "disc_hidden", "disc_start", "dataset")
+    keep = ["skills", "obs_dim", "act_dim", "horizon", "dataset"]
+    keep += ["disc_hidden", "disc_start", "disc_actions"]
     run_config = {
         **config.model_dump(mode="json"),
         **{key: gc[key] for key in keep if key in gc},
@@ -451,7 +453,13 @@ def _didi_objective(
 ) -> DIDIObjective:
     obs_dim, act_dim, horizon = prior.obs_dim, prior.act_dim, prior.config.horizon
     disc = Discriminator(
-        obs_dim, horizon, config.skills, config.disc_hidden, with_start=config.disc_start
+        obs_dim,
+        horizon,
+        config.skills,
+        config.disc_hidden,
+        with_start=config.disc_start,
+        act_dim=act_dim,
+        with_actions=config.disc_actions,
     ).to(dev)
     reward = (
         RewardModel(horizon, obs_dim + act_dim, config.disc_hidden).to(dev)
@@ -520,6 +528,8 @@ def load_discriminator(artifact: Artifact) -> Discriminator:
         int(c["skills"]),
         int(c["disc_hidden"]),
         with_start=bool(c.get("disc_start", False)),
+        act_dim=int(c["act_dim"]),
+        with_actions=bool(c.get("disc_actions", False)),
     )
     disc.load_state_dict(load_weights(artifact.file(DISCRIMINATOR_FILE)))
     return disc.eval()
