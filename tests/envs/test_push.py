@@ -357,3 +357,19 @@ def test_human_replay_legacy_physics_is_exact(human: dict[str, F64]) -> None:
     print(f"legacy physics: median final block error {np.median(errors):.2e} px")
     assert np.median(errors) < 0.01
     assert np.mean(errors < 0.1) > 0.95
+
+
+def test_goal_radius_makes_success_positional_and_the_reward_sparse() -> None:
+    env = PushEnv("T")
+    start = np.array([100.0, 100.0, 256.0, 256.0, 0.0])
+    near = (272.0, 256.0, 0.0)  # 16 px off
+    obs, info = env.reset(options={"state": start, "goal_pose": near})
+    assert not info["is_success"]  # coverage says no
+    obs, info = env.reset(options={"state": start, "goal_pose": near, "goal_radius": 20.0})
+    assert info["is_success"] and env.goal_distance(obs) == pytest.approx(16.0)
+    far = (256.0, 356.0, 0.0)
+    env.reset(options={"state": start, "goal_pose": far, "goal_radius": 20.0})
+    _, reward, terminated, _, info = env.step(np.array([100.0, 100.0]))
+    assert reward == 0.0 and not terminated and not info["is_success"]
+    with pytest.raises(ValueError, match="goal_radius"):
+        env.reset(options={"goal_radius": -1.0})

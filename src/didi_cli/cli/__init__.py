@@ -10,7 +10,7 @@ import typer
 from rich.markup import escape
 
 from didi_cli import __version__
-from didi_cli.cli import artifacts, doctor, evaluate, fetch, skill_space, train
+from didi_cli.cli import artifacts, doctor, evaluate, fetch, finetune, skill_space, train
 from didi_cli.cli.common import stderr
 from didi_cli.errors import DidiError, ExitCode
 
@@ -46,6 +46,7 @@ app.command("train-skills")(train.train_skills)
 app.command("evaluate")(evaluate.evaluate)
 app.command("stitch")(skill_space.stitch)
 app.command("interpolate")(skill_space.interpolate)
+app.command("finetune")(finetune.finetune)
 app.command("list")(artifacts.list_artifacts)
 app.command("show")(artifacts.show)
 app.command("doctor")(doctor.doctor)

@@ -35,6 +35,7 @@ from didi_cli.envs.shapes import (
     Box,
     Pose,
     block_polygon,
+    centre_of_mass,
     check_shape,
     coverage_with_goal,
     reward_from_coverage,
@@ -53,7 +54,7 @@ WALL_RADIUS = 2.0
 TWO_PI = 2.0 * math.pi
 _DT = 1.0 / SIM_HZ
 _SUBSTEPS = SIM_HZ // CONTROL_HZ
-_RESET_OPTIONS = frozenset({"obstacles", "goal_pose", "state"})
+_RESET_OPTIONS = frozenset({"obstacles", "goal_pose", "goal_radius", "state"})
 _MAX_RESET_TRIES = 10_000
 # The original Push-T block (see legacy_physics): centre of gravity and bar vertices.
 _LEGACY_COG = (0.0, 45.0)
@@ -86,8 +87,10 @@ class PushEnv(gym.Env[F64Array, F64Array]):
     Observation (5,) float64: [agent_x, agent_y, block_x, block_y, block_angle in [0, 2pi)],
     where block_x/y is the body origin (centre of the top edge), not the centre of mass.
     Action (2,) float64: absolute target position of the agent in [0, 512].
-    reset(options=...) accepts "obstacles" and "goal_pose" (for that episode only) and
-    "state" (a 5-vector to start from exactly).
+    reset(options=...) accepts "obstacles" and "goal_pose" (for that episode only),
+    "state" (a 5-vector to start from exactly) and "goal_radius": a downstream task's
+    success, the block's centre of mass within that many pixels of the goal pose's
+    (angle free), with a sparse reward (1 on success, else 0) in place of coverage.
     """
 
     # gymnasium.Env declares metadata as a plain (instance-typed) attribute: no ClassVar.
@@ -126,6 +129,7 @@ class PushEnv(gym.Env[F64Array, F64Array]):
         self.obstacles: tuple[Box, ...] = self.default_obstacles
         self.goal_pose: Pose = self.default_goal_pose
         self._goal = block_polygon(self.shape, self.goal_pose)
+        self.goal_radius: float | None = None
         self._build_space(self.obstacles)
         self._set_state((256.0, 400.0, 256.0, 300.0, 0.0))
 
@@ -222,6 +226,10 @@ class PushEnv(gym.Env[F64Array, F64Array]):
             else self.default_goal_pose
         )
         self._goal = block_polygon(self.shape, self.goal_pose)
+        radius = opts.get("goal_radius")
+        if radius is not None and not (math.isfinite(float(radius)) and float(radius) > 0):
+            raise ValueError(f"goal_radius must be a positive number of pixels, got {radius!r}")
+        self.goal_radius = None if radius is None else float(radius)
         self._build_space(obstacles)
         state = opts.get("state")
         self._set_state(self._sample_state(obstacles) if state is None else state)
@@ -251,8 +259,9 @@ class PushEnv(gym.Env[F64Array, F64Array]):
             space.step(_DT)
         obs = self._observation()
         cov = self._coverage(obs)
-        reward = reward_from_coverage(cov)
-        return obs, reward, cov > SUCCESS_COVERAGE, False, self._info(obs, cov)
+        info = self._info(obs, cov)
+        reward = float(info["is_success"]) if self.goal_radius else reward_from_coverage(cov)
+        return obs, reward, bool(info["is_success"]), False, info
 
     def render(self) -> npt.NDArray[np.uint8] | None:
         if self.render_mode is None:
@@ -280,17 +289,33 @@ class PushEnv(gym.Env[F64Array, F64Array]):
         return coverage_with_goal(self.shape, obs[2:5], self._goal)
 
     def _info(self, obs: F64Array, cov: float) -> dict[str, Any]:
+        if self.goal_radius is None:
+            success = cov > SUCCESS_COVERAGE
+        else:
+            success = self.goal_distance(obs) <= self.goal_radius
         return {
             "coverage": cov,
-            "is_success": cov > SUCCESS_COVERAGE,
+            "is_success": success,
             "block_pose": obs[2:5].copy(),
             "agent_pos": obs[0:2].copy(),
             "goal_pose": np.array(self.goal_pose, dtype=np.float64),
         }
 
+    def goal_distance(self, obs: F64Array) -> float:
+        """Pixels between the block's centre of mass and the goal pose's."""
+        com = np.asarray(centre_of_mass(self.shape))
+        here = _to_world(obs[2:5], com)
+        goal = _to_world(np.asarray(self.goal_pose), com)
+        return float(np.linalg.norm(here - goal))
+
     @property
     def goal_polygon(self) -> Polygon:
         return self._goal
+
+
+def _to_world(pose: F64Array, local: F64Array) -> F64Array:
+    c, s = math.cos(float(pose[2])), math.sin(float(pose[2]))
+    return np.array([pose[0] + c * local[0] - s * local[1], pose[1] + s * local[0] + c * local[1]])
 
 
 def _stop_at_obstacles(

@@ -58,17 +58,24 @@ def rollout(
     *,
     max_steps: int | None = None,
     seed: int = 0,
+    options: list[dict[str, Any]] | None = None,
+    noise: npt.NDArray[np.floating] | None = None,
 ) -> Rollouts:
     """One episode per start state, all stepped together so the planner runs batched.
 
-    ``skill``: an index or skill vector for the whole episode, or a function of the step
-    t that returns one (a schedule: stitching switches skills mid-episode).
+    ``skill``: an index or skill vector for the whole episode, an (episodes, K) array of
+    one vector per episode, or a function of the step t that returns one of these (a
+    schedule: stitching switches skills mid-episode). ``options``: extra reset options per
+    episode (a downstream task's obstacles and goal). ``noise``: (episodes, steps,
+    act_dim) added to the planner's actions (exploration).
     """
     envs = [make_env(env_id) for _ in range(len(starts))]
     limit = max_steps or int(envs[0].spec.max_episode_steps or 300)
     obs = []
     for i, (env, start) in enumerate(zip(envs, starts, strict=True)):
-        o, _ = env.reset(seed=seed + i, options={"state": np.asarray(start, dtype=np.float64)})
+        extra = options[i] if options is not None else {}
+        state = np.asarray(start, dtype=np.float64)
+        o, _ = env.reset(seed=seed + i, options={**extra, "state": state})
         obs.append(o)
     n, obs_dim = len(envs), len(obs[0])
     act_dim = int(np.prod(envs[0].action_space.shape))
@@ -85,9 +92,13 @@ def rollout(
         if idx.size == 0:
             break
         z = skill(t) if callable(skill) else skill
+        if isinstance(z, np.ndarray) and z.ndim == 2:
+            z = z[idx]  # one vector per episode
         actions = np.asarray(planner.act(all_obs[idx, t], z), dtype=np.float64).reshape(
             idx.size, act_dim
         )
+        if noise is not None:
+            actions = actions + noise[idx, t]
         for row, i in enumerate(idx.tolist()):
             o, r, terminated, truncated, info = envs[i].step(actions[row])
             all_act[i, t], all_obs[i, t + 1], rewards[i, t] = actions[row], o, r

@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Literal, Self
+from typing import Any, Literal, Self
 
 import numpy as np
 import numpy.typing as npt
@@ -154,14 +154,23 @@ def run_episode(
     start: F64Array,
     rng: np.random.Generator,
     config: PushMixConfig,
+    *,
+    aim: tuple[F64Array, float] | None = None,
+    turn: float | None = None,
+    options: dict[str, Any] | None = None,
 ) -> EpisodeRecord:
-    """Scripts one episode of strategy `mode` from `start` in env (reset here)."""
+    """Scripts one episode of strategy `mode` from `start` in env (reset here).
+
+    For a downstream task's expert: ``aim`` = (push direction, distance) replaces the
+    strategy's, ``turn`` (+1 or -1) fixes which way round the block it walks, and
+    ``options`` go to reset (obstacles, goal); the episode then ends at success.
+    """
     shape = env.shape
     base = np.asarray(STRATEGIES[mode][1])
     tilt = math.radians(rng.uniform(-config.direction_jitter_deg, config.direction_jitter_deg))
-    u = _rotate(base, tilt)  # intended push direction
+    u = _rotate(base, tilt) if aim is None else _unit(np.asarray(aim[0], dtype=np.float64))
     n = np.array([-u[1], u[0]])
-    push_distance = rng.uniform(*config.push_distance)
+    push_distance = rng.uniform(*config.push_distance) if aim is None else aim[1]
     push_speed = rng.uniform(*config.push_speed)
     transit_speed = rng.uniform(*config.transit_speed)
     safe_radius = (
@@ -169,7 +178,7 @@ def run_episode(
     )
     com_local = np.asarray(centre_of_mass(shape))
 
-    obs, _ = env.reset(options={"state": start})
+    obs, _ = env.reset(options={**(options or {}), "state": start})
     com_start = _com(obs, com_local)
     carrot = obs[0:2].copy()  # the commanded point; the agent trails it by about a step
     pushing = False
@@ -180,7 +189,7 @@ def run_episode(
     for t in range(config.max_steps):
         com = _com(obs, com_local)
         if not pushing:
-            carrot, arrived = _walk_round(carrot, com, -u, safe_radius, transit_speed)
+            carrot, arrived = _walk_round(carrot, com, -u, safe_radius, transit_speed, turn)
             if arrived:
                 pushing, push_start = True, t
         if pushing:
@@ -192,8 +201,10 @@ def run_episode(
         action = np.clip(carrot + rng.normal(0.0, config.action_noise, 2), 0.0, WORKSPACE_SIZE)
         obs_rows.append(obs)
         act_rows.append(action)
-        obs, reward, _, _, _ = env.step(action)
+        obs, reward, terminated, _, _ = env.step(action)
         rew_rows.append(float(reward))
+        if options is not None and terminated:
+            break
         if pushing and float((_com(obs, com_local) - com_start) @ u) >= push_distance:
             break
     return EpisodeRecord(
@@ -205,9 +216,15 @@ def run_episode(
 
 
 def _walk_round(
-    carrot: F64Array, centre: F64Array, side: F64Array, radius: float, speed: float
+    carrot: F64Array,
+    centre: F64Array,
+    side: F64Array,
+    radius: float,
+    speed: float,
+    prefer: float | None = None,
 ) -> tuple[F64Array, bool]:
-    """One step towards centre + radius * side without entering the circle (centre, radius).
+    """One step towards centre + radius * side without entering the circle (centre, radius),
+    the shorter way round unless ``prefer`` (+1 or -1) says which.
 
     Returns the new carrot and whether it has reached that pushing position.
     """
@@ -222,7 +239,9 @@ def _walk_round(
         return carrot + speed * _unit(goal - carrot), False
     here = math.atan2(rel[1], rel[0])
     delta = _wrap(math.atan2(side[1], side[0]) - here)
-    turn = 1.0 if delta > 0 else -1.0
+    turn = (1.0 if delta > 0 else -1.0) if prefer is None else prefer
+    if turn * delta < 0:  # the long way round
+        delta += turn * 2 * math.pi
     if dist > radius + speed:  # head for the tangent point on the side we turn towards
         tangent = here + turn * math.acos(radius / dist)
         target = centre + radius * np.array([math.cos(tangent), math.sin(tangent)])

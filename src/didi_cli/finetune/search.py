@@ -1,0 +1,249 @@
+"""Adapting a skill library to downstream tasks: tune only z, or (the baseline) a whole policy.
+
+Both sides get the same budget per task: ``episodes`` interactions with a sparse success
+reward (``rl``), or ``demos`` expert demonstrations (``il``).
+
+- z, rl: the K learned skills are tried first, then blends of two skills
+  (z = (1 - a) z_i + a z_j, a uniform), until one succeeds or the budget is spent. A
+  sparse reward ranks no failure above another, so this is a search from the skills over
+  the skill space, and it keeps the first z that succeeds.
+- z, il: z is fitted by gradient descent (policy frozen) so that the policy's segments
+  match the demonstrations' windows; every learned skill is a starting point and the best
+  fit wins.
+- policy, rl: the policy explores with temporally correlated action noise; an episode that
+  succeeds is imitated by fine-tuning all the policy's parameters on it.
+- policy, il: all parameters fine-tuned on the demonstrations' windows (behaviour cloning).
+
+Episodes of all tasks run together (batched); each task keeps its own z or weights.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import numpy.typing as npt
+import torch
+import torch.nn.functional as F
+from pydantic import Field
+
+from didi_cli.api import Skills
+from didi_cli.config import Config
+from didi_cli.eval.rollout import Rollouts, rollout
+from didi_cli.finetune.tasks import PushTask, expert_demos
+
+
+class FinetuneConfig(Config):
+    mode: Literal["rl", "il"] = "rl"
+    episodes: int = Field(default=10, gt=0)  # rl: interactions per task
+    demos: int = Field(default=1, gt=0)  # il: demonstrations per task
+    tune: Literal["z", "policy"] = "z"
+    fit_steps: int = Field(default=200, gt=0)  # il, and imitating a success (rl, policy)
+    z_learning_rate: float = Field(default=0.05, gt=0.0)
+    policy_learning_rate: float = Field(default=1e-4, gt=0.0)
+    batch_size: int = Field(default=32, gt=0)
+    action_noise: float = Field(default=25.0, ge=0.0)  # rl, policy: px, correlated over time
+    noise_correlation: float = Field(default=0.9, ge=0.0, lt=1.0)
+    seed: int = 0
+
+
+@dataclass
+class Tuned:
+    """Per task: the tuned skill vector (z) or weights (policy), and what tuning saw."""
+
+    z: npt.NDArray[np.float32] | None  # (tasks, K)
+    weights: list[dict[str, torch.Tensor] | None] | None  # per task, None: unchanged
+    found: npt.NDArray[np.bool_]  # rl: a success seen while tuning
+    episodes_used: npt.NDArray[np.int64]
+
+
+def finetune(skills: Skills, tasks: list[PushTask], config: FinetuneConfig) -> Tuned:
+    rng = np.random.default_rng(config.seed)
+    torch.manual_seed(config.seed)
+    if config.tune == "z":
+        if config.mode == "rl":
+            return _z_rl(skills, tasks, config, rng)
+        return _z_il(skills, tasks, config)
+    if config.mode == "rl":
+        return _policy_rl(skills, tasks, config, rng)
+    return _policy_il(skills, tasks, config)
+
+
+def evaluate_tuned(skills: Skills, tasks: list[PushTask], tuned: Tuned) -> npt.NDArray[np.bool_]:
+    """Success of one fresh episode per task with what tuning left."""
+    if tuned.z is not None:
+        return _episodes(skills, tasks, tuned.z, seed=10_000).success
+    assert tuned.weights is not None
+    base = copy.deepcopy(skills.policy.state_dict())
+    out = np.zeros(len(tasks), dtype=bool)
+    try:
+        for i, (task, weights) in enumerate(zip(tasks, tuned.weights, strict=True)):
+            skills.policy.load_state_dict(weights if weights is not None else base)
+            out[i] = _episodes(skills, [task], np.ones((1, 1), np.float32), seed=10_000).success[0]
+    finally:
+        skills.policy.load_state_dict(base)
+    return out
+
+
+def _episodes(
+    skills: Skills,
+    tasks: list[PushTask],
+    z: npt.NDArray[np.floating],
+    *,
+    seed: int,
+    noise: npt.NDArray[np.floating] | None = None,
+) -> Rollouts:
+    starts = np.stack([np.asarray(t.start) for t in tasks])
+    options = [{k: v for k, v in t.options().items() if k != "state"} for t in tasks]
+    return rollout(
+        skills, np.asarray(z, np.float32), tasks[0].env_id, starts, seed=seed, options=options,
+        noise=noise,
+    )  # fmt: skip
+
+
+def _z_rl(
+    skills: Skills, tasks: list[PushTask], c: FinetuneConfig, rng: np.random.Generator
+) -> Tuned:
+    n, k = len(tasks), skills.num_skills
+    eye = np.eye(k, dtype=np.float32)
+    z = np.tile(eye[0], (n, 1))
+    found = np.zeros(n, dtype=bool)
+    used = np.zeros(n, dtype=np.int64)
+    for episode in range(c.episodes):
+        todo = np.flatnonzero(~found)
+        if todo.size == 0:
+            break
+        if episode < k:  # the learned skills first
+            trial = np.tile(eye[episode], (todo.size, 1))
+        else:  # then blends of two of them
+            i, j = rng.integers(0, k, todo.size), rng.integers(0, k, todo.size)
+            a = rng.uniform(0, 1, (todo.size, 1)).astype(np.float32)
+            trial = (1 - a) * eye[i] + a * eye[j]
+        run = _episodes(skills, [tasks[t] for t in todo], trial, seed=episode)
+        used[todo] += 1
+        won = run.success
+        z[todo[won]] = trial[won]
+        found[todo[won]] = True
+    return Tuned(z, None, found, used)
+
+
+def _windows(skills: Skills, tasks: list[PushTask], demos: int, seed: int) -> list[torch.Tensor]:
+    """Per task: every H-step window of its demonstrations, normalised (W, H, D)."""
+    h = skills.horizon
+    out = []
+    for task in tasks:
+        rows = []
+        for record in expert_demos(task, demos, seed=seed):
+            seg = np.concatenate([record.observations, record.actions], axis=1)
+            if len(seg) < h:  # a short demo: hold its last row
+                seg = np.concatenate([seg, np.repeat(seg[-1:], h - len(seg), axis=0)])
+            rows += [seg[t : t + h] for t in range(len(seg) - h + 1)]
+        raw = torch.as_tensor(np.stack(rows), dtype=torch.float32)
+        out.append(skills.policy.normalizer.normalize(raw))
+    return out
+
+
+def _imitation_loss(skills: Skills, windows: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+    """Per row of z (B, K) and window (B, H, D): the policy's segment against the window."""
+    out = skills.policy(windows[:, 0, : skills.obs_dim], z)
+    return ((out - windows) ** 2).mean(dim=(1, 2))
+
+
+def _z_il(skills: Skills, tasks: list[PushTask], c: FinetuneConfig) -> Tuned:
+    n, k = len(tasks), skills.num_skills
+    windows = _windows(skills, tasks, c.demos, c.seed)
+    skills.policy.requires_grad_(False)
+    z = torch.eye(k).repeat(n, 1, 1).clone().requires_grad_(True)  # (tasks, inits, K)
+    opt = torch.optim.Adam([z], lr=c.z_learning_rate)
+    gen = torch.Generator().manual_seed(c.seed)
+    for _ in range(c.fit_steps):
+        batch, zs = [], []
+        for t, w in enumerate(windows):
+            pick = torch.randint(0, len(w), (c.batch_size,), generator=gen)
+            batch.append(w[pick].repeat(k, 1, 1))
+            zs.append(z[t].repeat_interleave(c.batch_size, dim=0))
+        loss = _imitation_loss(skills, torch.cat(batch), torch.cat(zs)).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    with torch.no_grad():  # the best starting point per task, on all its windows
+        best = []
+        for t, w in enumerate(windows):
+            fits = [
+                float(_imitation_loss(skills, w, z[t, i].expand(len(w), k)).mean())
+                for i in range(k)
+            ]
+            best.append(z[t, int(np.argmin(fits))].numpy())
+    skills.policy.requires_grad_(True)
+    return Tuned(np.stack(best).astype(np.float32), None, np.zeros(n, bool), np.zeros(n, np.int64))
+
+
+def _fit_policy(
+    skills: Skills, windows: torch.Tensor, c: FinetuneConfig, seed: int
+) -> dict[str, torch.Tensor]:
+    """A copy of the policy fine-tuned (all parameters) on the windows, z = the one skill."""
+    policy = copy.deepcopy(skills.policy).train()
+    opt = torch.optim.Adam(policy.parameters(), lr=c.policy_learning_rate)
+    gen = torch.Generator().manual_seed(seed)
+    z = torch.ones(c.batch_size, policy.num_skills)
+    for _ in range(c.fit_steps):
+        w = windows[torch.randint(0, len(windows), (c.batch_size,), generator=gen)]
+        loss = F.mse_loss(policy(w[:, 0, : policy.obs_dim], z), w)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    return {k: v.detach().clone() for k, v in policy.state_dict().items()}
+
+
+def _policy_il(skills: Skills, tasks: list[PushTask], c: FinetuneConfig) -> Tuned:
+    windows = _windows(skills, tasks, c.demos, c.seed)
+    weights: list[dict[str, torch.Tensor] | None] = [
+        _fit_policy(skills, w, c, c.seed + i) for i, w in enumerate(windows)
+    ]
+    n = len(tasks)
+    return Tuned(None, weights, np.zeros(n, bool), np.zeros(n, np.int64))
+
+
+def _policy_rl(
+    skills: Skills, tasks: list[PushTask], c: FinetuneConfig, rng: np.random.Generator
+) -> Tuned:
+    n, one = len(tasks), np.ones((len(tasks), 1), np.float32)
+    found = np.zeros(n, dtype=bool)
+    used = np.zeros(n, dtype=np.int64)
+    weights: list[dict[str, torch.Tensor] | None] = [None] * n
+    steps = 300
+    for episode in range(c.episodes):
+        todo = np.flatnonzero(~found)
+        if todo.size == 0:
+            break
+        noise = _correlated_noise(rng, todo.size, steps, skills.act_dim, c)
+        run = _episodes(skills, [tasks[t] for t in todo], one[todo], seed=episode, noise=noise)
+        used[todo] += 1
+        for row in np.flatnonzero(run.success):
+            t, length = int(todo[row]), int(run.lengths[row])
+            seg = np.concatenate(
+                [run.observations[row, :length], run.actions[row, :length]], axis=1
+            )
+            h = skills.horizon
+            if len(seg) < h:
+                seg = np.concatenate([seg, np.repeat(seg[-1:], h - len(seg), axis=0)])
+            windows = np.stack([seg[s : s + h] for s in range(len(seg) - h + 1)])
+            norm = skills.policy.normalizer.normalize(torch.as_tensor(windows, dtype=torch.float32))
+            weights[t] = _fit_policy(skills, norm, c, c.seed + t)
+            found[t] = True
+    return Tuned(None, weights, found, used)
+
+
+def _correlated_noise(
+    rng: np.random.Generator, n: int, steps: int, dim: int, c: FinetuneConfig
+) -> npt.NDArray[np.float64]:
+    """AR(1) noise with stationary std ``action_noise``: pushes that wander, not jitter."""
+    rho = c.noise_correlation
+    out = np.zeros((n, steps, dim))
+    out[:, 0] = rng.normal(0, c.action_noise, (n, dim))
+    innovation = c.action_noise * np.sqrt(1 - rho**2)
+    for t in range(1, steps):
+        out[:, t] = rho * out[:, t - 1] + rng.normal(0, innovation, (n, dim))
+    return out

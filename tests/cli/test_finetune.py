@@ -1,0 +1,69 @@
+"""didi finetune on tiny skills: z only for a library, all parameters for a single policy."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import Result
+from didi_cli.store import Store
+from helpers import TINY_SKILLS
+
+Didi = Callable[..., Result]
+
+
+def train(didi: Didi, prior: str, *extra: str) -> str:
+    out = didi("train-skills", "--prior", prior, "--steps", "4", "--json", *extra, *TINY_SKILLS)
+    assert out.code == 0, out.stderr
+    return str(out.json()["artifact"])
+
+
+@pytest.mark.parametrize(
+    ("mode", "budget"), [("rl", ("--episodes", "3")), ("il", ("--demos", "2"))]
+)
+def test_tuning_z_publishes_one_vector_per_task(
+    didi: Didi, store: Path, prior: str, mode: str, budget: tuple[str, str]
+) -> None:
+    skills = train(didi, prior, "--skills", "3")
+    out = didi(
+        "finetune", skills, "--task", "push-t", "--tasks", "2", "--mode", mode, *budget,
+        "--set", "fit_steps=3", "--json",
+    )  # fmt: skip
+    assert out.code == 0, out.stderr
+    report = out.json()
+    metrics = report["metrics"]
+    assert metrics["tasks"] == 2 and 0.0 <= metrics["success_rate"] <= 1.0
+    artifact = Store(store).resolve(report["artifact"])
+    z = np.load(artifact.file("z.npy"))
+    assert z.shape == (2, 3)
+    if mode == "rl":  # the first tries are the learned skills themselves
+        assert metrics["episodes_used_mean"] <= 3
+        assert all(np.isclose(row.sum(), 1.0) for row in z)
+
+
+def test_a_single_policy_is_tuned_whole(didi: Didi, store: Path, prior: str) -> None:
+    single = train(didi, prior, "--set", "method=single")
+    out = didi(
+        "finetune", single, "--task", "push-t:1", "--mode", "il", "--demos", "1",
+        "--set", "fit_steps=2", "--json",
+    )  # fmt: skip
+    assert out.code == 0, out.stderr
+    artifact = Store(store).resolve(out.json()["artifact"])
+    assert artifact.manifest.config["tune"] == "policy"
+    assert "policy.pt" in artifact.manifest.files
+    refused = didi("finetune", single, "--task", "push-t", "--tune", "z")
+    assert refused.code == 2 and "tuning z changes nothing" in refused.stderr
+
+
+def test_bad_tasks_fail_in_one_line(didi: Didi, store: Path, prior: str) -> None:
+    skills = train(didi, prior)
+    unknown = didi("finetune", skills, "--task", "push-x")
+    assert unknown.code == 2 and "not a downstream task" in unknown.stderr
+    other_shape = didi("finetune", skills, "--task", "push-f")
+    assert other_shape.code == 2 and "not didi/PushF-v0" in other_shape.stderr
+    too_far = didi("finetune", skills, "--task", "push-t:9", "--tasks", "3")
+    assert too_far.code == 2 and "task 9 is out of range" in too_far.stderr
+    assert Store(store).list("finetune") == []
