@@ -97,7 +97,7 @@ def finetune(
     suite = push_tasks(shape, tasks, task_seed)
     chosen = suite if index is None else [suite[_check_index(index, len(suite))]]
     tuned = run(library, chosen, conf)
-    success = evaluate_tuned(library, chosen, tuned)
+    success = evaluate_tuned(library, chosen, tuned, conf)
     budget = f"{conf.mode}{conf.episodes if conf.mode == 'rl' else conf.demos}"
     name = f"{artifact.manifest.name}-{task.replace(':', '-')}-{conf.tune}-{budget}"
     metrics = {

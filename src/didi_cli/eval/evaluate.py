@@ -32,6 +32,7 @@ class EvalConfig(Config):
     planner_episodes: int = Field(default=0, ge=0)
     max_steps: int | None = Field(default=None, gt=0)
     repeats: int = Field(default=20, gt=0)
+    replan_every: int = Field(default=1, gt=0)  # actions executed per plan (1: the first only)
     seed: int = 0
 
 
@@ -278,6 +279,7 @@ def _rollouts(
             starts,
             max_steps=config.max_steps,
             seed=config.seed,
+            replan_every=config.replan_every,
         )
         results.append(r)
         info.update(

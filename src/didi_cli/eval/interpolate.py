@@ -29,6 +29,7 @@ class InterpolateConfig(Config):
     episodes: int = Field(default=8, gt=0)  # start states, one episode per alpha each
     starts: Literal["initial", "any"] = "initial"
     max_steps: int | None = Field(default=None, gt=0)
+    replan_every: int = Field(default=1, gt=0)  # actions executed per plan (1: the first only)
     seed: int = 0
 
 
@@ -111,7 +112,10 @@ def interpolate(
     runs, ends, what = [], [], ""
     for alpha in alphas:
         z = (1 - alpha) * eye[a] + alpha * eye[b]
-        r = rollout(behaviour, z, env_id, starts, max_steps=config.max_steps, seed=config.seed)
+        r = rollout(
+            behaviour, z, env_id, starts, max_steps=config.max_steps, seed=config.seed,
+            replan_every=config.replan_every,
+        )  # fmt: skip
         runs.append(r)
         end, what = outcomes(env_id, r.observations, r.lengths, std)
         ends.append(end)

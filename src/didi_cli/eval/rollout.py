@@ -12,8 +12,9 @@ import numpy.typing as npt
 class Planner(Protocol):
     obs_dim: int
     act_dim: int
+    horizon: int
 
-    def act(self, obs: npt.ArrayLike, skill: Any = 0) -> npt.NDArray[np.float32]: ...
+    def plan_batch(self, obs: npt.ArrayLike, skill: Any) -> npt.NDArray[np.float32]: ...
 
 
 @dataclass
@@ -60,6 +61,7 @@ def rollout(
     seed: int = 0,
     options: list[dict[str, Any]] | None = None,
     noise: npt.NDArray[np.floating] | None = None,
+    replan_every: int = 1,
 ) -> Rollouts:
     """One episode per start state, all stepped together so the planner runs batched.
 
@@ -67,8 +69,17 @@ def rollout(
     one vector per episode, or a function of the step t that returns one of these (a
     schedule: stitching switches skills mid-episode). ``options``: extra reset options per
     episode (a downstream task's obstacles and goal). ``noise``: (episodes, steps,
-    act_dim) added to the planner's actions (exploration).
+    act_dim) added to the planner's actions (exploration). ``replan_every``: plan every
+    that many steps and execute the plan's actions in between (1: re-plan every step and
+    execute the first action only).
     """
+    if not 1 <= replan_every <= planner.horizon:
+        from didi_cli.errors import UsageError
+
+        raise UsageError(
+            f"replan_every {replan_every} is outside 1..{planner.horizon} (the plan's length)",
+            hint="execute at most a whole plan between plans",
+        )
     envs = [make_env(env_id) for _ in range(len(starts))]
     limit = max_steps or int(envs[0].spec.max_episode_steps or 300)
     obs = []
@@ -87,6 +98,7 @@ def rollout(
     infos: list[dict[str, Any]] = [{} for _ in range(n)]
     all_obs[:, 0] = np.stack(obs)
     alive = np.ones(n, dtype=bool)
+    plans = np.zeros((n, replan_every, act_dim), dtype=np.float32)
     for t in range(limit):
         idx = np.flatnonzero(alive)
         if idx.size == 0:
@@ -94,9 +106,10 @@ def rollout(
         z = skill(t) if callable(skill) else skill
         if isinstance(z, np.ndarray) and z.ndim == 2:
             z = z[idx]  # one vector per episode
-        actions = np.asarray(planner.act(all_obs[idx, t], z), dtype=np.float64).reshape(
-            idx.size, act_dim
-        )
+        offset = t % replan_every
+        if offset == 0:
+            plans[idx] = planner.plan_batch(all_obs[idx, t], z)[:, :replan_every, obs_dim:]
+        actions = plans[idx, min(offset, plans.shape[1] - 1)].astype(np.float64)
         if noise is not None:
             actions = actions + noise[idx, t]
         for row, i in enumerate(idx.tolist()):

@@ -37,6 +37,7 @@ class StitchConfig(Config):
     stride: int = Field(default=4, gt=0)
     stuck_steps: int = Field(default=20, gt=1)
     stuck_fraction: float = Field(default=0.05, ge=0.0)
+    replan_every: int = Field(default=1, gt=0)  # actions executed per plan (1: the first only)
     seed: int = 0
 
 
@@ -111,7 +112,10 @@ def stitch(
     def skill_at(t: int) -> int:
         return int(skills[min(t, len(skills) - 1)])
 
-    run = rollout(behaviour, skill_at, env_id, view.episodes.observations[rows], max_steps=total)
+    starts = view.episodes.observations[rows]
+    run = rollout(
+        behaviour, skill_at, env_id, starts, max_steps=total, replan_every=config.replan_every
+    )
     episodes = [
         _judge(run, e, schedule, bounds, reference, config) for e in range(len(run.lengths))
     ]
@@ -162,7 +166,10 @@ class _Reference:
     ) -> _Reference:
         feats, labels, groups, moves = [], [], [], []
         for k in range(behaviour.num_skills):
-            r = rollout(behaviour, k, env_id, starts, max_steps=steps, seed=config.seed)
+            r = rollout(
+                behaviour, k, env_id, starts, max_steps=steps, seed=config.seed,
+                replan_every=config.replan_every,
+            )  # fmt: skip
             for e in range(len(r.lengths)):
                 obs = r.observations[e, : r.lengths[e] + 1]
                 for w in _windows(obs, 0, len(obs), window, config.stride):

@@ -46,6 +46,7 @@ class FinetuneConfig(Config):
     batch_size: int = Field(default=32, gt=0)
     action_noise: float = Field(default=25.0, ge=0.0)  # rl, policy: px, correlated over time
     noise_correlation: float = Field(default=0.9, ge=0.0, lt=1.0)
+    replan_every: int = Field(default=1, gt=0)  # actions executed per plan (1: the first only)
     seed: int = 0
 
 
@@ -71,17 +72,20 @@ def finetune(skills: Skills, tasks: list[PushTask], config: FinetuneConfig) -> T
     return _policy_il(skills, tasks, config)
 
 
-def evaluate_tuned(skills: Skills, tasks: list[PushTask], tuned: Tuned) -> npt.NDArray[np.bool_]:
+def evaluate_tuned(
+    skills: Skills, tasks: list[PushTask], tuned: Tuned, config: FinetuneConfig
+) -> npt.NDArray[np.bool_]:
     """Success of one fresh episode per task with what tuning left."""
     if tuned.z is not None:
-        return _episodes(skills, tasks, tuned.z, seed=10_000).success
+        return _episodes(skills, tasks, tuned.z, config, seed=10_000).success
     assert tuned.weights is not None
     base = copy.deepcopy(skills.policy.state_dict())
     out = np.zeros(len(tasks), dtype=bool)
     try:
         for i, (task, weights) in enumerate(zip(tasks, tuned.weights, strict=True)):
             skills.policy.load_state_dict(weights if weights is not None else base)
-            out[i] = _episodes(skills, [task], np.ones((1, 1), np.float32), seed=10_000).success[0]
+            one = np.ones((1, 1), np.float32)
+            out[i] = _episodes(skills, [task], one, config, seed=10_000).success[0]
     finally:
         skills.policy.load_state_dict(base)
     return out
@@ -91,6 +95,7 @@ def _episodes(
     skills: Skills,
     tasks: list[PushTask],
     z: npt.NDArray[np.floating],
+    config: FinetuneConfig,
     *,
     seed: int,
     noise: npt.NDArray[np.floating] | None = None,
@@ -99,7 +104,7 @@ def _episodes(
     options = [{k: v for k, v in t.options().items() if k != "state"} for t in tasks]
     return rollout(
         skills, np.asarray(z, np.float32), tasks[0].env_id, starts, seed=seed, options=options,
-        noise=noise,
+        noise=noise, replan_every=config.replan_every,
     )  # fmt: skip
 
 
@@ -121,7 +126,7 @@ def _z_rl(
             i, j = rng.integers(0, k, todo.size), rng.integers(0, k, todo.size)
             a = rng.uniform(0, 1, (todo.size, 1)).astype(np.float32)
             trial = (1 - a) * eye[i] + a * eye[j]
-        run = _episodes(skills, [tasks[t] for t in todo], trial, seed=episode)
+        run = _episodes(skills, [tasks[t] for t in todo], trial, c, seed=episode)
         used[todo] += 1
         won = run.success
         z[todo[won]] = trial[won]
@@ -219,7 +224,8 @@ def _policy_rl(
         if todo.size == 0:
             break
         noise = _correlated_noise(rng, todo.size, steps, skills.act_dim, c)
-        run = _episodes(skills, [tasks[t] for t in todo], one[todo], seed=episode, noise=noise)
+        chosen = [tasks[t] for t in todo]
+        run = _episodes(skills, chosen, one[todo], c, seed=episode, noise=noise)
         used[todo] += 1
         for row in np.flatnonzero(run.success):
             t, length = int(todo[row]), int(run.lengths[row])

@@ -4,7 +4,9 @@ The policy maps a normalised state and a skill vector to a whole normalised segm
 one forward pass. Its input is the state repeated over the horizon in the observation
 channels and a t/H ramp in the action channels (as in the authors' code); the skill
 vector conditions every residual block. The first observation slot of the output is
-the given state.
+the given state. With ``residual`` the network outputs each later state as an offset
+from the given one: a segment's states differ from its first by a few pixels a step, a
+precision an absolute output does not reach (it showed as a jump at row 1).
 """
 
 from __future__ import annotations
@@ -26,8 +28,10 @@ class SkillPolicy(nn.Module):
         horizon: int,
         channels: int,
         dim_mults: tuple[int, ...],
+        residual: bool = False,
     ) -> None:
         super().__init__()
+        self.residual = residual
         self.obs_dim, self.act_dim, self.num_skills, self.horizon = (
             obs_dim,
             act_dim,
@@ -59,6 +63,10 @@ class SkillPolicy(nn.Module):
             dim=-1,
         )
         out = self.net(x, self.skill_embedding(z))
+        if self.residual:
+            offsets = torch.zeros_like(out)
+            offsets[:, :, : self.obs_dim] = state[:, None, :]
+            out = out + offsets
         first = torch.cat([state, out[:, 0, self.obs_dim :]], dim=-1)[:, None, :]
         return torch.cat([first, out[:, 1:]], dim=1)
 

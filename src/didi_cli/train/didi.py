@@ -79,6 +79,7 @@ class SkillConfig(Config):
     skills: int = Field(default=4, ge=1)
     channels: int = Field(default=32, gt=0)
     dim_mults: tuple[int, ...] = (1, 2, 4)
+    policy_residual: bool = False  # later states as offsets from the given one
     diversity_weight: float = Field(default=1.0, ge=0.0)
     prior_weight: float = Field(default=50.0, ge=0.0)
     reward_weight: float = Field(default=0.0, ge=0.0)
@@ -350,6 +351,7 @@ def train_skills(
         horizon=horizon,
         channels=config.channels,
         dim_mults=config.dim_mults,
+        residual=config.policy_residual,
     )
     policy.normalizer.load_state_dict(prior.normalizer.state_dict())
     policy.to(dev)
@@ -514,6 +516,7 @@ def load_policy(artifact: Artifact) -> SkillPolicy:
         horizon=int(c["horizon"]),
         channels=int(c["channels"]),
         dim_mults=tuple(int(m) for m in c["dim_mults"]),
+        residual=bool(c.get("policy_residual", False)),
     )
     policy.load_state_dict(load_weights(artifact.file(POLICY_FILE)))
     return policy.eval()
