@@ -33,7 +33,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from runner import ROOT, Job, Runner, commit
+from runner import ROOT, Job, Runner, commit, gpu
 
 DATASETS = ("push-t-mix", "push-f-mix", "push-7-mix", "pusht-human")
 PUSHT_HUMAN = ROOT.parent / "shared" / "datasets" / "pusht_cchi_v7_replay.zarr"
@@ -166,14 +166,15 @@ def write_report(
         "",
         f"Code: didi at commit {commit()}.",
         "",
-        f"Machine: {platform.machine()}, {os.cpu_count()} CPU cores, no GPU; "
+        f"Machine: {platform.machine()}, {os.cpu_count()} CPU cores, {gpu()}; "
         f"{args.jobs} commands at a time. Took {total / 60:.0f} min ("
         + ", ".join(f"{k} {v / 60:.1f} min" for k, v in timings.items())
         + ").",
         "",
         f"K = {args.skills} skills, seeds {', '.join(map(str, args.seeds))} (of the skill"
         f" stage; one prior per dataset, {args.prior_steps} steps), {args.skill_steps} steps"
-        f" per skill run, the Diffuser planner with {args.plans} plans and 20 guided steps."
+        f" per skill run, the Diffuser planner with {args.plans} plans and 20 DDIM steps"
+        " (18 guided)."
         " Evaluated from 32 initial states of held-out episodes (`didi evaluate`'s defaults);"
         " features: the displacement of each state from the first, every 4th step, in units"
         " of the data's standard deviation. diversity: mean distance between random pairs of"

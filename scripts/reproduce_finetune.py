@@ -22,7 +22,7 @@ import sys
 import time
 from pathlib import Path
 
-from runner import ROOT, Job, Runner, commit
+from runner import ROOT, Job, Runner, commit, gpu
 
 SHAPES = {"T": "push-t", "F": "push-f", "7": "push-7"}
 CELLS = (("rl", 10), ("rl", 50), ("il", 1), ("il", 5))
@@ -78,7 +78,7 @@ def main() -> None:
         "",
         f"Code: didi at commit {commit()}.",
         "",
-        f"Machine: {platform.machine()}, {os.cpu_count()} CPU cores, no GPU; {args.jobs}"
+        f"Machine: {platform.machine()}, {os.cpu_count()} CPU cores, {gpu()}; {args.jobs}"
         f" commands at a time. Took {total / 60:.0f} min (skills ready after"
         f" {prepared / 60:.0f} min).",
         "",

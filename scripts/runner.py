@@ -81,3 +81,10 @@ def commit() -> str:
         ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=ROOT
     )
     return done.stdout.strip() or "unknown"
+
+
+def gpu() -> str:
+    """The GPU the commands could use, in words."""
+    import torch
+
+    return f"GPU {torch.cuda.get_device_name(0)}" if torch.cuda.is_available() else "no GPU"

@@ -64,6 +64,8 @@ def test_bad_tasks_fail_in_one_line(didi: Didi, store: Path, prior: str) -> None
     assert unknown.code == 2 and "not a downstream task" in unknown.stderr
     other_shape = didi("finetune", skills, "--task", "push-f")
     assert other_shape.code == 2 and "not didi/PushF-v0" in other_shape.stderr
+    whole = didi("finetune", skills, "--task", "push-t", "--tune", "policy")
+    assert whole.code == 2 and "tunes one policy" in whole.stderr
     too_far = didi("finetune", skills, "--task", "push-t:9", "--tasks", "3")
     assert too_far.code == 2 and "task 9 is out of range" in too_far.stderr
     assert Store(store).list("finetune") == []

@@ -52,7 +52,7 @@ def finetune(
     tune: Annotated[
         str | None, typer.Option("--tune", help="z (default) | policy (default for single).")
     ] = None,
-    tasks: Annotated[int, typer.Option("--tasks", help="Tasks in the suite.")] = 50,
+    tasks: Annotated[int, typer.Option("--tasks", min=1, help="Tasks in the suite.")] = 50,
     task_seed: Annotated[int, typer.Option("--task-seed", help="Seed of the suite.")] = 0,
     seed: SeedOpt = None,
     config: ConfigOpt = None,
@@ -83,7 +83,14 @@ def finetune(
             "tune": tune or ("policy" if single else None),
         },
     )
-    library = Skills(artifact)
+    from didi_cli.api import open_behaviour
+
+    library = open_behaviour(st, artifact)
+    if not isinstance(library, Skills):
+        raise UsageError(
+            f"{artifact.ref} plans (method diffuser): there is no z or policy to tune",
+            hint="fine-tune a distilled skills artifact",
+        )
     if library.env_id != PUSH_ENV_IDS[shape]:
         raise UsageError(
             f"{artifact.ref} acts in {library.env_id or 'no simulator'}, not {PUSH_ENV_IDS[shape]}",
@@ -93,6 +100,11 @@ def finetune(
         raise UsageError(
             f"{artifact.ref} has one skill: tuning z changes nothing",
             hint="use --tune policy",
+        )
+    if conf.tune == "policy" and library.num_skills != 1:
+        raise UsageError(
+            f"{artifact.ref} has {library.num_skills} skills; --tune policy tunes one policy",
+            hint="tune z, or pass a method=single artifact",
         )
     suite = push_tasks(shape, tasks, task_seed)
     chosen = suite if index is None else [suite[_check_index(index, len(suite))]]

@@ -55,7 +55,9 @@ def stitch(
         sets=tuple(set_ or ()),
         overrides={"episodes": episodes, "seed": seed},
     )
-    plan = parse_schedule(schedule, int(artifact.manifest.config["skills"]))
+    from didi_cli.api import open_behaviour
+
+    plan = parse_schedule(schedule, open_behaviour(st, artifact).num_skills)
     result = run(st, artifact, plan, conf)
     published = _publish_stitch(st, artifact, result, conf, schedule)
     files = {name: str(published.path / name) for name in published.manifest.files}

@@ -99,6 +99,8 @@ def rollout(
     all_obs[:, 0] = np.stack(obs)
     alive = np.ones(n, dtype=bool)
     plans = np.zeros((n, replan_every, act_dim), dtype=np.float32)
+    offset = -1  # steps since the last plan
+    low, high = envs[0].action_space.low, envs[0].action_space.high
     for t in range(limit):
         idx = np.flatnonzero(alive)
         if idx.size == 0:
@@ -106,12 +108,14 @@ def rollout(
         z = skill(t) if callable(skill) else skill
         if isinstance(z, np.ndarray) and z.ndim == 2:
             z = z[idx]  # one vector per episode
-        offset = t % replan_every
-        if offset == 0:
+        switched = callable(skill) and t > 0 and not np.array_equal(skill(t - 1), z)
+        offset = 0 if switched else offset + 1  # a switch of skill starts a fresh plan
+        if offset % replan_every == 0:
+            offset = 0
             plans[idx] = planner.plan_batch(all_obs[idx, t], z)[:, :replan_every, obs_dim:]
-        actions = plans[idx, min(offset, plans.shape[1] - 1)].astype(np.float64)
-        if noise is not None:
-            actions = actions + noise[idx, t]
+        actions = plans[idx, offset].astype(np.float64)
+        if noise is not None:  # record what the env executes: inside the action space
+            actions = np.clip(actions + noise[idx, t], low, high)
         for row, i in enumerate(idx.tolist()):
             o, r, terminated, truncated, info = envs[i].step(actions[row])
             all_act[i, t], all_obs[i, t + 1], rewards[i, t] = actions[row], o, r

@@ -114,8 +114,9 @@ def stitch(
 
     starts = view.episodes.observations[rows]
     run = rollout(
-        behaviour, skill_at, env_id, starts, max_steps=total, replan_every=config.replan_every
-    )
+        behaviour, skill_at, env_id, starts, max_steps=total, seed=config.seed,
+        replan_every=config.replan_every,
+    )  # fmt: skip
     episodes = [
         _judge(run, e, schedule, bounds, reference, config) for e in range(len(run.lengths))
     ]
@@ -177,6 +178,11 @@ class _Reference:
                     labels.append(k)
                     groups.append(e)
                 moves += list(_movement(obs, std, config.stuck_steps))
+        if len(set(labels)) < behaviour.num_skills:
+            raise UsageError(
+                "some skill ended every reference episode before one window",
+                hint="shorten the stretches or raise reference_episodes",
+            )
         x = np.stack(feats)
         y, g = np.asarray(labels), np.asarray(groups)
         mean, scale = x.mean(0), x.std(0) + 1e-8
@@ -226,7 +232,7 @@ def _judge(
             stretches.append({"skill": s.skill, "steps": s.steps, "reached": False})
             continue
         predicted = reference.classify(windows, config.stride)
-        counts = np.bincount(predicted, minlength=int(reference.labels.max()) + 1)
+        counts = np.bincount(predicted, minlength=max(s.skill, int(reference.labels.max())) + 1)
         stretches.append(
             {
                 "skill": s.skill,

@@ -23,6 +23,7 @@ import copy
 from dataclasses import dataclass
 from typing import Literal
 
+import gymnasium as gym
 import numpy as np
 import numpy.typing as npt
 import torch
@@ -218,7 +219,7 @@ def _policy_rl(
     found = np.zeros(n, dtype=bool)
     used = np.zeros(n, dtype=np.int64)
     weights: list[dict[str, torch.Tensor] | None] = [None] * n
-    steps = 300
+    steps = int(gym.spec(tasks[0].env_id).max_episode_steps or 300)
     for episode in range(c.episodes):
         todo = np.flatnonzero(~found)
         if todo.size == 0:
