@@ -7,9 +7,8 @@ reward (``rl``), or ``demos`` expert demonstrations (``il``).
   (z = (1 - a) z_i + a z_j, a uniform), until one succeeds or the budget is spent. A
   sparse reward ranks no failure above another, so this is a search from the skills over
   the skill space, and it keeps the first z that succeeds.
-- z, il: z is fitted by gradient descent (policy frozen) so that the policy's segments
-  match the demonstrations' windows; every learned skill is a starting point and the best
-  fit wins.
+- z, il: z starts at the learned skill whose segments fit the demonstrations' windows
+  best and is fitted from there by gradient descent, the policy frozen.
 - policy, rl: the policy explores with temporally correlated action noise; an episode that
   succeeds is imitated by fine-tuning all the policy's parameters on it.
 - policy, il: all parameters fine-tuned on the demonstrations' windows (behaviour cloning).
@@ -41,10 +40,10 @@ class FinetuneConfig(Config):
     episodes: int = Field(default=10, gt=0)  # rl: interactions per task
     demos: int = Field(default=1, gt=0)  # il: demonstrations per task
     tune: Literal["z", "policy"] = "z"
-    fit_steps: int = Field(default=200, gt=0)  # il, and imitating a success (rl, policy)
+    fit_steps: int = Field(default=100, gt=0)  # il, and imitating a success (rl, policy)
     z_learning_rate: float = Field(default=0.05, gt=0.0)
     policy_learning_rate: float = Field(default=1e-4, gt=0.0)
-    batch_size: int = Field(default=32, gt=0)
+    batch_size: int = Field(default=16, gt=0)  # windows per task and step
     action_noise: float = Field(default=25.0, ge=0.0)  # rl, policy: px, correlated over time
     noise_correlation: float = Field(default=0.9, ge=0.0, lt=1.0)
     replan_every: int = Field(default=1, gt=0)  # actions executed per plan (1: the first only)
@@ -158,32 +157,38 @@ def _imitation_loss(skills: Skills, windows: torch.Tensor, z: torch.Tensor) -> t
 
 
 def _z_il(skills: Skills, tasks: list[PushTask], c: FinetuneConfig) -> Tuned:
+    """Start each task's z at the learned skill that fits its demonstrations best, then
+    descend on z alone."""
     n, k = len(tasks), skills.num_skills
     windows = _windows(skills, tasks, c.demos, c.seed)
     skills.policy.requires_grad_(False)
-    z = torch.eye(k).repeat(n, 1, 1).clone().requires_grad_(True)  # (tasks, inits, K)
+    eye = torch.eye(k)
+    with torch.no_grad():
+        start = [eye[_best_skill(skills, w)] for w in windows]
+    z = torch.stack(start).clone().requires_grad_(True)  # (tasks, K)
     opt = torch.optim.Adam([z], lr=c.z_learning_rate)
     gen = torch.Generator().manual_seed(c.seed)
     for _ in range(c.fit_steps):
-        batch, zs = [], []
-        for t, w in enumerate(windows):
-            pick = torch.randint(0, len(w), (c.batch_size,), generator=gen)
-            batch.append(w[pick].repeat(k, 1, 1))
-            zs.append(z[t].repeat_interleave(c.batch_size, dim=0))
-        loss = _imitation_loss(skills, torch.cat(batch), torch.cat(zs)).mean()
+        picks = [w[torch.randint(0, len(w), (c.batch_size,), generator=gen)] for w in windows]
+        zs = z.repeat_interleave(c.batch_size, dim=0)
+        loss = _imitation_loss(skills, torch.cat(picks), zs).mean()
         opt.zero_grad()
         loss.backward()
         opt.step()
-    with torch.no_grad():  # the best starting point per task, on all its windows
-        best = []
-        for t, w in enumerate(windows):
-            fits = [
-                float(_imitation_loss(skills, w, z[t, i].expand(len(w), k)).mean())
-                for i in range(k)
-            ]
-            best.append(z[t, int(np.argmin(fits))].numpy())
     skills.policy.requires_grad_(True)
-    return Tuned(np.stack(best).astype(np.float32), None, np.zeros(n, bool), np.zeros(n, np.int64))
+    tuned = z.detach().numpy().astype(np.float32)
+    return Tuned(tuned, None, np.zeros(n, bool), np.zeros(n, np.int64))
+
+
+def _best_skill(skills: Skills, windows: torch.Tensor) -> int:
+    """The learned skill whose segments are nearest the windows."""
+    k = skills.num_skills
+    eye = torch.eye(k)
+    fits = [
+        float(_imitation_loss(skills, windows, eye[i].expand(len(windows), k)).mean())
+        for i in range(k)
+    ]
+    return int(np.argmin(fits))
 
 
 def _fit_policy(
