@@ -68,7 +68,8 @@ def test_interpolate_ranks_the_outcomes_against_alpha(didi: Didi, store: Path, s
     report = out.json()
     assert report["alphas"] == [0.0, 0.5, 1.0]
     assert len(report["progress"]) == 3 and report["progress"][0] == [0.0, 0.0]
-    assert "rank_correlation" in report["metrics"]
+    # a rank where the two skills end apart somewhere, a warning where they do not
+    assert ("rank_correlation" in report["metrics"]) != ("warning" in report["notes"])
     assert Path(report["figure"]).stat().st_size > 1000
     same = didi("interpolate", skills, "--from", "1", "--to", "1")
     assert same.code == 2 and "the same skill" in same.stderr

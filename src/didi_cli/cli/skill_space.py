@@ -18,6 +18,7 @@ from didi_cli.cli.common import (
     emit_json,
     open_store,
     resolve,
+    stderr,
     stdout,
 )
 from didi_cli.store import Artifact, Store
@@ -173,7 +174,7 @@ def interpolate(
             result.rollouts,
             env_id=result.env_id,
             title=f"{artifact.ref}: skill {from_} -> {to}, "
-            f"rank correlation {result.metrics['rank_correlation']:.2f}",
+            f"rank correlation {result.metrics.get('rank_correlation', float('nan')):.2f}",
         )
         report = {
             "metrics": result.metrics,
@@ -208,6 +209,8 @@ def interpolate(
         )
         return
     _metrics_table(draft.artifact.ref, result.metrics)
+    if "warning" in result.notes:
+        stderr.print(f"[yellow]warning:[/yellow] {result.notes['warning']}")
     stdout.print(f"figure: {figure}\nreport: {draft.artifact.ref}")
 
 

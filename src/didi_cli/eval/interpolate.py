@@ -126,20 +126,24 @@ def interpolate(
     apart = np.sqrt(gap) > 0.1  # start states where A and B end measurably apart
     per_start = [spearman(alphas, progress[:, e]) for e in np.flatnonzero(apart)]
     metrics = {
-        "rank_correlation": round(float(np.mean(per_start)), 6) if per_start else float("nan"),
-        "rank_correlation_of_mean": round(
-            spearman(alphas, progress[:, apart].mean(1)) if apart.any() else float("nan"), 6
-        ),
         "outcome_gap": round(float(np.sqrt(gap).mean()), 6),
         "episodes": float(len(rows)),
         "episodes_apart": float(apart.sum()),
         "from": float(a),
         "to": float(b),
     }
+    if per_start:  # no rank where A and B end alike from every start state
+        metrics["rank_correlation"] = round(float(np.mean(per_start)), 6)
+        metrics["rank_correlation_of_mean"] = round(spearman(alphas, progress[:, apart].mean(1)), 6)
     notes = {
         "starts": f"{config.starts} states, {source}",
         "outcome": what,
         "rank_correlation": "Spearman of progress against alpha per start state where A and B"
         " end more than 0.1 apart, averaged",
     }
+    if not per_start:
+        notes["warning"] = (
+            f"skills {a} and {b} end within 0.1 data std of each other from every start"
+            " state: nothing to rank; pick two skills whose outcomes differ"
+        )
     return InterpolateResult(metrics, alphas, progress, runs, notes, env_id)

@@ -124,7 +124,9 @@ def stitch(
     jumps = [j["ratio"] for ep in episodes for j in ep["switches"]]
     metrics = {
         "episodes": float(len(episodes)),
-        "stretches_matched": round(float(np.mean([s["matched"] for s in reached])), 6),
+        "stretches_matched": round(float(np.mean([s["matched"] for s in reached])), 6)
+        if reached
+        else 0.0,
         "breakdowns": float(sum(bool(ep["breakdown"]) for ep in episodes)),
         "reference_accuracy": round(reference.accuracy, 6),
         "max_switch_jump_ratio": round(float(max(jumps)), 6) if jumps else 0.0,
