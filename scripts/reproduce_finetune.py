@@ -20,6 +20,7 @@ import os
 import platform
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from runner import ROOT, Job, Runner, commit, gpu
@@ -65,8 +66,6 @@ def main() -> None:
         task, method, mode, n, cmd = job
         out = runner.output(*cmd)
         results[(task, method, mode, n)] = float(out["metrics"]["success_rate"])
-
-    from concurrent.futures import ThreadPoolExecutor
 
     with ThreadPoolExecutor(args.jobs) as pool:
         list(pool.map(run, jobs))

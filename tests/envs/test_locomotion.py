@@ -15,14 +15,13 @@ def test_the_reference_returns_score_0_and_100(name: str) -> None:
 
 
 def test_known_returns_give_d4rl_values() -> None:
-    # 100 * (R - min) / (max - min) with D4RL's reference returns
-    assert normalized_score("HalfCheetah-v4", 5000.0) == pytest.approx(
-        100 * (5000.0 + 280.178953) / (12135.0 + 280.178953)
+    # worked out by hand from D4RL's REF_MIN_SCORE / REF_MAX_SCORE (method.md section 8),
+    # so a wrong constant in the table fails here
+    assert normalized_score("HalfCheetah-v4", 5000.0) == pytest.approx(42.530027, abs=1e-6)
+    assert normalized_score("hopper-medium-v2", 1616.0) == pytest.approx(50.276109, abs=1e-6)
+    assert normalized_score("walker2d-medium-replay-v2", 3000.0) == pytest.approx(
+        65.314439, abs=1e-6
     )
-    assert normalized_score("hopper-medium-v2", 1616.0) == pytest.approx(
-        100 * (1616.0 + 20.272305) / (3234.3 + 20.272305)
-    )
-    assert float(normalized_score("Walker2d-v5", 4592.3)) == pytest.approx(100.0)
 
 
 def test_names_map_to_their_environment() -> None:

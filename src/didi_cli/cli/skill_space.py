@@ -45,7 +45,7 @@ def stitch(
     json_: JsonOpt = False,
 ) -> None:
     """Switch skills mid-episode on a schedule; check each stretch against its skill."""
-    from didi_cli.eval.stitch import StitchConfig, parse_schedule
+    from didi_cli.eval.stitch import StitchConfig
     from didi_cli.eval.stitch import stitch as run
 
     st = open_store(store)
@@ -56,10 +56,7 @@ def stitch(
         sets=tuple(set_ or ()),
         overrides={"episodes": episodes, "seed": seed},
     )
-    from didi_cli.api import open_behaviour
-
-    plan = parse_schedule(schedule, open_behaviour(st, artifact).num_skills)
-    result = run(st, artifact, plan, conf)
+    result = run(st, artifact, schedule, conf)
     published = _publish_stitch(st, artifact, result, conf, schedule)
     files = {name: str(published.path / name) for name in published.manifest.files}
     if json_:
@@ -76,7 +73,9 @@ def stitch(
         )
         return
     _metrics_table(published.ref, result.metrics)
-    table = Table("episode", *(f"{s.skill}:{s.steps}" for s in plan), "max jump", "breakdown")
+    table = Table(
+        "episode", *(f"{s.skill}:{s.steps}" for s in result.schedule), "max jump", "breakdown"
+    )
     for ep in result.episodes:
         cells = [
             f"as {s['classified_as']} ({s['window_agreement']:.0%})" if s["reached"] else "-"

@@ -35,8 +35,8 @@ from didi_cli.envs.shapes import (
     Box,
     Pose,
     block_polygon,
-    centre_of_mass,
     check_shape,
+    com_world,
     coverage_with_goal,
     reward_from_coverage,
     shape_area,
@@ -303,19 +303,12 @@ class PushEnv(gym.Env[F64Array, F64Array]):
 
     def goal_distance(self, obs: F64Array) -> float:
         """Pixels between the block's centre of mass and the goal pose's."""
-        com = np.asarray(centre_of_mass(self.shape))
-        here = _to_world(obs[2:5], com)
-        goal = _to_world(np.asarray(self.goal_pose), com)
+        here, goal = com_world(self.shape, obs[2:5]), com_world(self.shape, self.goal_pose)
         return float(np.linalg.norm(here - goal))
 
     @property
     def goal_polygon(self) -> Polygon:
         return self._goal
-
-
-def _to_world(pose: F64Array, local: F64Array) -> F64Array:
-    c, s = math.cos(float(pose[2])), math.sin(float(pose[2]))
-    return np.array([pose[0] + c * local[0] - s * local[1], pose[1] + s * local[0] + c * local[1]])
 
 
 def _stop_at_obstacles(

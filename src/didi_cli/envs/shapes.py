@@ -10,6 +10,7 @@ building a physics space.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from functools import cache
 from typing import overload
 
 import numpy as np
@@ -67,6 +68,7 @@ def shape_area(shape: str) -> float:
     return float(sum((x1 - x0) * (y1 - y0) for x0, y0, x1, y1 in SHAPES[check_shape(shape)]))
 
 
+@cache  # read on every step of a downstream task (its success is positional)
 def centre_of_mass(shape: str) -> tuple[float, float]:
     """Body-frame centre of mass of a uniform-density block."""
     boxes = SHAPES[check_shape(shape)]
@@ -74,6 +76,14 @@ def centre_of_mass(shape: str) -> tuple[float, float]:
     centres = np.array([((x0 + x1) / 2, (y0 + y1) / 2) for x0, y0, x1, y1 in boxes])
     cx, cy = (areas[:, None] * centres).sum(0) / areas.sum()
     return float(cx), float(cy)
+
+
+def com_world(shape: str, pose: Sequence[float] | npt.ArrayLike) -> F64Array:
+    """(2,) workspace position of the block's centre of mass at pose (x, y, angle)."""
+    x, y, angle = (float(v) for v in np.asarray(pose, dtype=np.float64).reshape(3))
+    cx, cy = centre_of_mass(shape)
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([x + c * cx - s * cy, y + s * cx + c * cy])
 
 
 def outline_world(shape: str, poses: npt.ArrayLike) -> F64Array:

@@ -21,7 +21,7 @@ from didi_cli.api import open_behaviour
 from didi_cli.config import Config
 from didi_cli.errors import UsageError
 from didi_cli.eval.evaluate import pick_starts, skills_view
-from didi_cli.eval.rollout import Rollouts, can_simulate, rollout
+from didi_cli.eval.rollout import Rollouts, require_simulator, rollout
 from didi_cli.store import Artifact, Store
 
 
@@ -97,12 +97,9 @@ def interpolate(
     if steps < 3:
         raise UsageError(f"--steps {steps} is too few to rank", hint="use --steps 3 or more")
     view = skills_view(store, artifact)
-    if not can_simulate(view.env_id):
-        raise UsageError(
-            f"{view.artifact.ref} has no simulator (env {view.env_id or 'none'})",
-            hint="interpolation is judged on rollouts: use skills trained with an env",
-        )
-    env_id = str(view.env_id)
+    env_id = require_simulator(
+        view.env_id, view.artifact.ref, "interpolation is judged on rollouts"
+    )
     rng = np.random.default_rng(config.seed)
     rows, source = pick_starts(view, 1, config.starts, config.episodes, rng)
     starts = view.episodes.observations[rows]

@@ -8,6 +8,8 @@ from typing import Any, Protocol
 import numpy as np
 import numpy.typing as npt
 
+from didi_cli.errors import UsageError
+
 
 class Planner(Protocol):
     obs_dim: int
@@ -51,6 +53,25 @@ def can_simulate(env_id: str | None) -> bool:
     return env_id in gym.registry
 
 
+def episode_limit(env_id: str) -> int:
+    """The env's own episode length (300 where it sets none)."""
+    import gymnasium as gym
+
+    import didi_cli.envs  # noqa: F401
+
+    return int(gym.spec(env_id).max_episode_steps or 300)
+
+
+def require_simulator(env_id: str | None, dataset_ref: str, why: str) -> str:
+    """``env_id`` if it can be simulated, else a usage error saying ``why`` it must be."""
+    if env_id is None or not can_simulate(env_id):
+        raise UsageError(
+            f"{dataset_ref} has no simulator (env {env_id or 'none'})",
+            hint=f"{why}: use skills trained on a dataset with an env",
+        )
+    return env_id
+
+
 def rollout(
     planner: Planner,
     skill: Any,
@@ -74,14 +95,12 @@ def rollout(
     execute the first action only).
     """
     if not 1 <= replan_every <= planner.horizon:
-        from didi_cli.errors import UsageError
-
         raise UsageError(
             f"replan_every {replan_every} is outside 1..{planner.horizon} (the plan's length)",
             hint="execute at most a whole plan between plans",
         )
     envs = [make_env(env_id) for _ in range(len(starts))]
-    limit = max_steps or int(envs[0].spec.max_episode_steps or 300)
+    limit = max_steps or episode_limit(env_id)
     obs = []
     for i, (env, start) in enumerate(zip(envs, starts, strict=True)):
         extra = options[i] if options is not None else {}
@@ -99,19 +118,19 @@ def rollout(
     all_obs[:, 0] = np.stack(obs)
     alive = np.ones(n, dtype=bool)
     plans = np.zeros((n, replan_every, act_dim), dtype=np.float32)
-    offset = -1  # steps since the last plan
+    offset, previous = -1, skill  # steps since the last plan, the skill it was made for
     low, high = envs[0].action_space.low, envs[0].action_space.high
     for t in range(limit):
         idx = np.flatnonzero(alive)
         if idx.size == 0:
             break
-        z = skill(t) if callable(skill) else skill
-        if isinstance(z, np.ndarray) and z.ndim == 2:
-            z = z[idx]  # one vector per episode
-        switched = callable(skill) and t > 0 and not np.array_equal(skill(t - 1), z)
+        current = skill(t) if callable(skill) else skill
+        switched = t > 0 and not np.array_equal(current, previous)
         offset = 0 if switched else offset + 1  # a switch of skill starts a fresh plan
+        previous = current
         if offset % replan_every == 0:
             offset = 0
+            z = current[idx] if isinstance(current, np.ndarray) and current.ndim == 2 else current
             plans[idx] = planner.plan_batch(all_obs[idx, t], z)[:, :replan_every, obs_dim:]
         actions = plans[idx, offset].astype(np.float64)
         if noise is not None:  # record what the env executes: inside the action space

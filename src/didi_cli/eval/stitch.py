@@ -25,9 +25,8 @@ from didi_cli.config import Config
 from didi_cli.errors import UsageError
 from didi_cli.eval import metrics as M
 from didi_cli.eval.evaluate import pick_starts, skills_view
-from didi_cli.eval.rollout import Rollouts, can_simulate, rollout
+from didi_cli.eval.rollout import Rollouts, episode_limit, require_simulator, rollout
 from didi_cli.store import Artifact, Store
-from didi_cli.train.prior import DatasetView
 
 
 class StitchConfig(Config):
@@ -80,14 +79,14 @@ class StitchResult:
     bounds: list[int] = field(default_factory=list)  # step at which each stretch starts
 
 
-def stitch(
-    store: Store, artifact: Artifact, schedule: list[Stretch], config: StitchConfig
-) -> StitchResult:
+def stitch(store: Store, artifact: Artifact, text: str, config: StitchConfig) -> StitchResult:
+    """``text``: the schedule, as ``parse_schedule`` reads it."""
     behaviour = open_behaviour(store, artifact)
+    schedule = parse_schedule(text, behaviour.num_skills)
     view = skills_view(store, artifact)
-    env_id = _simulator(view)
+    env_id = require_simulator(view.env_id, view.artifact.ref, "stitching runs closed loop")
     total = sum(s.steps for s in schedule)
-    limit = _episode_limit(env_id)
+    limit = episode_limit(env_id)
     if total > limit:
         raise UsageError(
             f"--schedule is {total} steps; {env_id} episodes end at {limit}",
@@ -147,7 +146,7 @@ def stitch(
 class _Reference:
     """The stand-alone behaviour of every skill: windows, labels and what moving means."""
 
-    features: npt.NDArray[np.float64]
+    features: npt.NDArray[np.float64]  # standardised by mean and scale
     labels: npt.NDArray[np.int64]
     mean: npt.NDArray[np.float64]
     scale: npt.NDArray[np.float64]
@@ -191,13 +190,11 @@ class _Reference:
         accuracy = M.heldout_accuracy(x, y, g)
         movement = float(np.median(moves)) if moves else 0.0
         std64 = np.asarray(std, dtype=np.float64)
-        return cls(x, y, mean, scale, std64, window, accuracy, movement)
+        return cls((x - mean) / scale, y, mean, scale, std64, window, accuracy, movement)
 
     def classify(self, windows: list[npt.NDArray[np.floating]], stride: int) -> np.ndarray:
         q = np.stack([M.displacement_features(w, self.std, stride) for w in windows])
-        return M.knn_predict(
-            (self.features - self.mean) / self.scale, self.labels, (q - self.mean) / self.scale
-        )
+        return M.knn_predict(self.features, self.labels, (q - self.mean) / self.scale)
 
 
 def _windows(
@@ -234,7 +231,7 @@ def _judge(
             stretches.append({"skill": s.skill, "steps": s.steps, "reached": False})
             continue
         predicted = reference.classify(windows, config.stride)
-        counts = np.bincount(predicted, minlength=max(s.skill, int(reference.labels.max())) + 1)
+        counts = np.bincount(predicted, minlength=int(reference.labels.max()) + 1)
         stretches.append(
             {
                 "skill": s.skill,
@@ -278,19 +275,3 @@ def _breakdown(
         t = int(moves.argmin())
         return f"stuck from step {t}: moved {moves.min():.3g} std in {c.stuck_steps} steps"
     return None
-
-
-def _simulator(view: DatasetView) -> str:
-    if not can_simulate(view.env_id):
-        raise UsageError(
-            f"{view.artifact.ref} has no simulator (env {view.env_id or 'none'})",
-            hint="stitching runs closed loop: use skills trained on a dataset with an env",
-        )
-    assert view.env_id is not None
-    return view.env_id
-
-
-def _episode_limit(env_id: str) -> int:
-    import gymnasium as gym
-
-    return int(gym.spec(env_id).max_episode_steps or 10**9)

@@ -22,7 +22,6 @@ import copy
 from dataclasses import dataclass
 from typing import Literal
 
-import gymnasium as gym
 import numpy as np
 import numpy.typing as npt
 import torch
@@ -31,7 +30,7 @@ from pydantic import Field
 
 from didi_cli.api import Skills
 from didi_cli.config import Config
-from didi_cli.eval.rollout import Rollouts, rollout
+from didi_cli.eval.rollout import Rollouts, episode_limit, rollout
 from didi_cli.finetune.tasks import PushTask, expert_demos
 
 
@@ -101,7 +100,7 @@ def _episodes(
     noise: npt.NDArray[np.floating] | None = None,
 ) -> Rollouts:
     starts = np.stack([np.asarray(t.start) for t in tasks])
-    options = [{k: v for k, v in t.options().items() if k != "state"} for t in tasks]
+    options = [t.scene() for t in tasks]
     return rollout(
         skills, np.asarray(z, np.float32), tasks[0].env_id, starts, seed=seed, options=options,
         noise=noise, replan_every=config.replan_every,
@@ -134,20 +133,30 @@ def _z_rl(
     return Tuned(z, None, found, used)
 
 
-def _windows(skills: Skills, tasks: list[PushTask], demos: int, seed: int) -> list[torch.Tensor]:
-    """Per task: every H-step window of its demonstrations, normalised (W, H, D)."""
+def _episode_windows(
+    skills: Skills, episodes: list[tuple[npt.NDArray[np.floating], npt.NDArray[np.floating]]]
+) -> torch.Tensor:
+    """Every H-step window of the episodes' (observations, actions), normalised (W, H, D);
+    an episode shorter than H holds its last row."""
     h = skills.horizon
-    out = []
-    for task in tasks:
-        rows = []
-        for record in expert_demos(task, demos, seed=seed):
-            seg = np.concatenate([record.observations, record.actions], axis=1)
-            if len(seg) < h:  # a short demo: hold its last row
-                seg = np.concatenate([seg, np.repeat(seg[-1:], h - len(seg), axis=0)])
-            rows += [seg[t : t + h] for t in range(len(seg) - h + 1)]
-        raw = torch.as_tensor(np.stack(rows), dtype=torch.float32)
-        out.append(skills.policy.normalizer.normalize(raw))
-    return out
+    rows = []
+    for observations, actions in episodes:
+        seg = np.concatenate([observations, actions], axis=1)
+        if len(seg) < h:
+            seg = np.concatenate([seg, np.repeat(seg[-1:], h - len(seg), axis=0)])
+        rows += [seg[t : t + h] for t in range(len(seg) - h + 1)]
+    raw = torch.as_tensor(np.stack(rows), dtype=torch.float32)
+    return skills.policy.normalizer.normalize(raw)
+
+
+def _windows(skills: Skills, tasks: list[PushTask], demos: int, seed: int) -> list[torch.Tensor]:
+    """Per task: the windows of its expert demonstrations."""
+    return [
+        _episode_windows(
+            skills, [(d.observations, d.actions) for d in expert_demos(t, demos, seed)]
+        )
+        for t in tasks
+    ]
 
 
 def _imitation_loss(skills: Skills, windows: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
@@ -224,7 +233,7 @@ def _policy_rl(
     found = np.zeros(n, dtype=bool)
     used = np.zeros(n, dtype=np.int64)
     weights: list[dict[str, torch.Tensor] | None] = [None] * n
-    steps = int(gym.spec(tasks[0].env_id).max_episode_steps or 300)
+    steps = episode_limit(tasks[0].env_id)
     for episode in range(c.episodes):
         todo = np.flatnonzero(~found)
         if todo.size == 0:
@@ -233,17 +242,10 @@ def _policy_rl(
         chosen = [tasks[t] for t in todo]
         run = _episodes(skills, chosen, one[todo], c, seed=episode, noise=noise)
         used[todo] += 1
-        for row in np.flatnonzero(run.success):
+        for row in np.flatnonzero(run.success):  # imitate the success
             t, length = int(todo[row]), int(run.lengths[row])
-            seg = np.concatenate(
-                [run.observations[row, :length], run.actions[row, :length]], axis=1
-            )
-            h = skills.horizon
-            if len(seg) < h:
-                seg = np.concatenate([seg, np.repeat(seg[-1:], h - len(seg), axis=0)])
-            windows = np.stack([seg[s : s + h] for s in range(len(seg) - h + 1)])
-            norm = skills.policy.normalizer.normalize(torch.as_tensor(windows, dtype=torch.float32))
-            weights[t] = _fit_policy(skills, norm, c, c.seed + t)
+            won = (run.observations[row, :length], run.actions[row, :length])
+            weights[t] = _fit_policy(skills, _episode_windows(skills, [won]), c, c.seed + t)
             found[t] = True
     return Tuned(None, weights, found, used)
 

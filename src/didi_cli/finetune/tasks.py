@@ -15,11 +15,10 @@ every task is solvable and has demonstrations.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
-import numpy.typing as npt
 from shapely.geometry import Point, box
 
 from didi_cli.data.generators.push_mix import (
@@ -29,9 +28,9 @@ from didi_cli.data.generators.push_mix import (
     run_episode,
     sample_start,
 )
-from didi_cli.envs import PUSH_ENV_IDS, centre_of_mass
+from didi_cli.envs import PUSH_ENV_IDS
 from didi_cli.envs.push import AGENT_RADIUS, PushEnv
-from didi_cli.envs.shapes import Box, block_polygon
+from didi_cli.envs.shapes import Box, block_polygon, com_world
 
 GOAL_RADIUS = 30.0
 _DISTANCE = (110.0, 150.0)
@@ -57,14 +56,17 @@ class PushTask:
     def env_id(self) -> str:
         return PUSH_ENV_IDS[self.shape]
 
-    def options(self) -> dict[str, Any]:
-        """reset(options=...) of the task's episode."""
+    def scene(self) -> dict[str, Any]:
+        """The reset options that make the task, the start state aside: obstacles and goal."""
         return {
-            "state": np.asarray(self.start),
             "goal_pose": self.goal_pose,
             "obstacles": self.obstacles,
             "goal_radius": self.goal_radius,
         }
+
+    def options(self) -> dict[str, Any]:
+        """reset(options=...) of the task's episode."""
+        return {**self.scene(), "state": np.asarray(self.start)}
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -89,7 +91,7 @@ def push_tasks(shape: str, count: int = 50, seed: int = 0) -> list[PushTask]:
                 continue
             turns = tuple(t for t in (1.0, -1.0) if _solves(env, task, t, noise=0.0, seed=0))
             if turns:
-                tasks.append(_with(task, turns=turns))
+                tasks.append(replace(task, turns=turns))
                 break
     env.close()
     return tasks
@@ -103,7 +105,7 @@ def expert_demos(task: PushTask, count: int, seed: int = 0) -> list[EpisodeRecor
     while len(demos) < count and attempt < 20 * count:
         turn = task.turns[attempt % len(task.turns)]
         record = _run(env, task, turn, noise=1.0, seed=seed + attempt)
-        if record.rewards.size and record.rewards[-1] > 0:
+        if _succeeded(record):
             demos.append(record)
         attempt += 1
     env.close()
@@ -121,8 +123,7 @@ def _draw(shape: str, index: int, rng: np.random.Generator) -> PushTask | None:
     distance = float(rng.uniform(*_DISTANCE))
     goal = start[2:5].copy()
     goal[:2] += distance * u  # a pure translation moves the centre of mass the same way
-    com = np.asarray(centre_of_mass(shape))
-    goal_com = goal[:2] + _rotate(com, goal[2])
+    goal_com = com_world(shape, goal)
     if not ((goal_com >= 90.0).all() and (goal_com <= 422.0).all()):
         return None
     keep_clear = [
@@ -131,7 +132,7 @@ def _draw(shape: str, index: int, rng: np.random.Generator) -> PushTask | None:
         Point(start[0], start[1]).buffer(AGENT_RADIUS + 10.0),
     ]
     obstacles: list[Box] = []
-    start_com = start[2:4] + _rotate(com, start[4])
+    start_com = com_world(shape, start[2:5])
     for _ in range(int(rng.integers(_OBSTACLES[0], _OBSTACLES[1] + 1))):
         for _try in range(100):  # near the block, where the agent walks round it
             w, h = rng.uniform(*_OBSTACLE_SIZE, size=2)
@@ -168,21 +169,14 @@ def _run(env: PushEnv, task: PushTask, turn: float, *, noise: float, seed: int) 
         config,
         aim=(np.asarray(task.direction), task.distance + task.goal_radius),
         turn=turn,
-        options={k: v for k, v in task.options().items() if k != "state"},
+        options=task.scene(),
     )
 
 
 def _solves(env: PushEnv, task: PushTask, turn: float, *, noise: float, seed: int) -> bool:
-    record = _run(env, task, turn, noise=noise, seed=seed)
+    return _succeeded(_run(env, task, turn, noise=noise, seed=seed))
+
+
+def _succeeded(record: EpisodeRecord) -> bool:
+    """The episode ended on the task's sparse success reward."""
     return bool(record.rewards.size and record.rewards[-1] > 0)
-
-
-def _with(task: PushTask, **changes: Any) -> PushTask:
-    from dataclasses import replace
-
-    return replace(task, **changes)
-
-
-def _rotate(v: npt.NDArray[np.float64], angle: float) -> npt.NDArray[np.float64]:
-    c, s = math.cos(angle), math.sin(angle)
-    return np.array([c * v[0] - s * v[1], s * v[0] + c * v[1]])
