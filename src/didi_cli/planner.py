@@ -4,8 +4,9 @@ Per call and per state: ``plans`` segments are sampled by DDIM with the state in
 guided at each of the ``steps`` reverse steps by ``guide_steps`` gradient steps (scale
 ``scale``) on log q(z | x0_hat) of a skill discriminator, where x0_hat is the prior's
 denoised estimate (so each guide step is a U-Net forward and backward pass); the last
-``unguided_last`` steps are not guided (Janner et al. 2022). The plan the discriminator
-rates highest for z is returned. This is what DIDI's single forward pass replaces.
+``unguided_last`` steps are not guided (Janner et al. 2022). With ``reward_weight`` the
+guide adds that times the reward model's R(x0) (value guidance, as Diffuser's). The plan
+the guide rates highest is returned. This is what DIDI's single forward pass replaces.
 
 The skills it plans for are a DIDI skills artifact's: its discriminator is the guide
 (``didi train-skills --set method=diffuser --set guide=skills/NAME`` publishes a planner
@@ -21,8 +22,9 @@ from pydantic import Field
 
 from didi_cli.api import Array, Behaviour
 from didi_cli.config import Config
+from didi_cli.errors import UsageError
 from didi_cli.models.diffusion import DiffusionPrior
-from didi_cli.models.skills import Discriminator
+from didi_cli.models.skills import Discriminator, RewardModel
 from didi_cli.store import Artifact, Store
 
 
@@ -34,6 +36,8 @@ class PlannerConfig(Config):
     guide_steps: int = Field(default=2, ge=0)
     scale: float = Field(default=0.1, ge=0.0)
     unguided_last: int = Field(default=2, ge=0)
+    # reward guidance: log q(z | x0) + reward_weight * R(x0), R the guide's reward model
+    reward_weight: float = Field(default=0.0, ge=0.0)
 
 
 class DiffuserPlanner(Behaviour):
@@ -44,6 +48,7 @@ class DiffuserPlanner(Behaviour):
         num_skills: int,
         config: PlannerConfig | None = None,
         *,
+        reward: RewardModel | None = None,
         device: str = "cpu",
     ) -> None:
         self.device = torch.device(device)
@@ -53,6 +58,14 @@ class DiffuserPlanner(Behaviour):
         self.obs_dim, self.act_dim = prior.obs_dim, prior.act_dim
         self.horizon = prior.config.horizon
         self.config = config or PlannerConfig()
+        self.reward = None
+        if self.config.reward_weight > 0:
+            if reward is None:
+                raise UsageError(
+                    "planner.reward_weight > 0, but the guide has no reward model",
+                    hint="guide with skills trained with --set reward_weight=W (W > 0)",
+                )
+            self.reward = reward.to(self.device).eval().requires_grad_(False)
 
     @classmethod
     def from_skills(
@@ -64,14 +77,21 @@ class DiffuserPlanner(Behaviour):
     ) -> DiffuserPlanner:
         """The planner over a skills artifact's prior, guided by its discriminator: a DIDI
         skills artifact, or a diffuser artifact (its settings unless ``config`` is given)."""
-        from didi_cli.train.didi import load_discriminator
+        from didi_cli.train.didi import load_discriminator, load_reward
         from didi_cli.train.prior import load_diffusion_prior
 
         c = skills.manifest.config
         if config is None and c.get("method") == "diffuser":
             config = PlannerConfig.model_validate(c["planner"])
         prior = load_diffusion_prior(store.resolve(str(c["prior"])), "the Diffuser planner")
-        planner = cls(prior, load_discriminator(skills), int(c["skills"]), config, device=device)
+        planner = cls(
+            prior,
+            load_discriminator(skills),
+            int(c["skills"]),
+            config,
+            reward=load_reward(skills),
+            device=device,
+        )
         planner.artifact = skills
         return planner
 
@@ -80,7 +100,11 @@ class DiffuserPlanner(Behaviour):
         return self._num_skills
 
     def _log_q(self, x0: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
-        return (F.log_softmax(self.disc(x0), dim=-1) * z).sum(-1)
+        """The guide: log q(z | x0), plus the weighted reward where asked."""
+        score = (F.log_softmax(self.disc(x0), dim=-1) * z).sum(-1)
+        if self.reward is not None:
+            score = score + self.config.reward_weight * self.reward(x0)
+        return score
 
     def plan_batch(self, obs: npt.ArrayLike, skill: int | npt.ArrayLike) -> Array:
         o = self.observations(obs)

@@ -103,6 +103,9 @@ class Artifact:
     def ref(self) -> str:
         return self.manifest.ref
 
+    def has_file(self, name: str) -> bool:
+        return name in self.manifest.files
+
     def file(self, name: str) -> Path:
         if name not in self.manifest.files:
             raise StoreError(

@@ -255,7 +255,9 @@ def test_reward_term_trains_a_reward_model(didi: Didi, store: Path, prior: str) 
     )
     assert result.code == 0, result.stderr
     metrics = result.json()["metrics"]
-    assert "loss/reward_model" in metrics and "objective/reward" in metrics
+    assert "objective/reward" in metrics and "val/reward" in metrics
+    # fitted before training: a number that says how well R(tau) predicts held-out rewards
+    assert metrics["reward_model/heldout_r2"] <= 1.0
     assert "reward.pt" in Store(store).resolve("skills/rewarded").manifest.files
 
 

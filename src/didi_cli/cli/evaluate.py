@@ -132,6 +132,7 @@ def _publish(
             labels=labels,
             title=f"{artifact.ref}: {result.notes['starts']}",
         )
+        _clips(draft.dir, result, conf.clip_steps)
         report = {"metrics": result.metrics, "per_skill": result.per_skill, "notes": result.notes}
         (draft.dir / "report.json").write_text(json.dumps(report, indent=2, sort_keys=True) + "\n")
         draft.config = {
@@ -144,6 +145,20 @@ def _publish(
         draft.info = {"per_skill": result.per_skill, **result.notes}
     assert draft.artifact is not None
     return draft.artifact
+
+
+def _clips(folder: Path, result: Evaluation, steps: int) -> None:
+    """Locomotion: a rendered GIF of each skill's first closed-loop episode (every 4th step)."""
+    from didi_cli.envs import locomotion_name
+    from didi_cli.report.video import replay_frames, write_gif
+
+    env = result.notes.get("env")
+    if not steps or not result.rollouts or env is None or locomotion_name(env) is None:
+        return
+    for i, r in enumerate(result.rollouts):
+        frames = replay_frames(env, r.observations[0, : min(steps, r.lengths[0]) + 1], every=4)
+        if frames:
+            write_gif(folder / f"skill-{i}.gif", frames, fps=12.5)
 
 
 def _compare(
@@ -221,4 +236,6 @@ def _label(info: dict[str, object]) -> str:
         parts.append(f"{info['mode']}")
     if "success" in info:
         parts.append(f"success {info['success']}")
+    if "normalized_score" in info:
+        parts.append(f"score {info['normalized_score']}")
     return " | ".join(parts)

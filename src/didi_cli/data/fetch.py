@@ -244,7 +244,7 @@ def _publish(
     info: dict[str, Any],
     log: Log,
 ) -> Fetched:
-    metrics, stats = summarize(episodes, labels)
+    metrics, stats = summarize(episodes, labels, info.get("env"))
     with store.draft("dataset", name) as draft:
         write_episodes(draft.dir / DATA_FILE, episodes, labels)
         draft.config = config

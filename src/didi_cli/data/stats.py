@@ -20,9 +20,15 @@ def _per_dim(values: np.ndarray) -> dict[str, list[float]]:
 
 
 def summarize(
-    episodes: Episodes, labels: EvalLabels | None = None
+    episodes: Episodes, labels: EvalLabels | None = None, env_id: str | None = None
 ) -> tuple[dict[str, float], dict[str, Any]]:
-    """Returns (metrics: flat numbers, info: per-dimension statistics and label counts)."""
+    """Returns (metrics: flat numbers, info: per-dimension statistics and label counts).
+
+    For a locomotion env, D4RL normalised scores of the episode returns too, and with labels,
+    how good each behaviour's episodes are.
+    """
+    from didi_cli.envs.locomotion import locomotion_name, normalized_score
+
     lengths = np.diff(np.concatenate([[0], episodes.episode_ends]))
     returns = np.add.reduceat(episodes.rewards.astype(np.float64), episodes.episode_starts)
     metrics: dict[str, float] = {
@@ -47,6 +53,12 @@ def summarize(
             "actions": _per_dim(episodes.actions),
         }
     }
+    scored = locomotion_name(env_id) is not None
+    if scored:
+        assert env_id is not None
+        score = normalized_score(env_id, returns)
+        metrics["normalized_score_mean"] = round(float(score.mean()), 4)
+        metrics["normalized_score_median"] = round(float(np.median(score)), 4)
     if labels is not None:
         counts = np.bincount(labels.mode, minlength=len(labels.names))
         metrics["modes"] = float(len(counts))
@@ -56,4 +68,23 @@ def summarize(
             "transitions_per_mode": [int(c) for c in counts],
             "note": "for evaluation only; training never reads it",
         }
+        ep_mode = labels.mode[episodes.episode_starts]
+        per_mode = {}
+        for j, name in enumerate(labels.names):
+            mine = returns[ep_mode == j]
+            if len(mine) == 0:
+                continue
+            row = {
+                "episodes": len(mine),
+                "return_mean": round(float(mine.mean()), 3),
+                "return_median": round(float(np.median(mine)), 3),
+                "return_min": round(float(mine.min()), 3),
+                "return_max": round(float(mine.max()), 3),
+            }
+            if scored:
+                assert env_id is not None
+                score = normalized_score(env_id, mine)
+                row["normalized_score_mean"] = round(float(score.mean()), 3)
+            per_mode[name] = row
+        info["eval_labels"]["episodes_per_mode"] = per_mode
     return metrics, info

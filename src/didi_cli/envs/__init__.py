@@ -3,12 +3,18 @@
 ``didi/PushT-legacy-v0``: Push-T with the physics that recorded the human demonstrations
 (Diffusion Policy's simulator: frictionless block, its centre of gravity and moment), in
 which those demonstrations replay exactly.
+
+``make`` is the one way didi builds an env: the Push ids, and Gymnasium's MuJoCo
+locomotion ids (HalfCheetah/Hopper/Walker2d) wrapped to reset to a given state.
 """
 
 from __future__ import annotations
 
+from typing import Any
+
 import gymnasium as gym
 
+from didi_cli.envs.locomotion import locomotion_name, make_locomotion, mujoco_available
 from didi_cli.envs.push import PushEnv
 from didi_cli.envs.shapes import (
     GOAL_POSE,
@@ -33,10 +39,13 @@ __all__ = [
     "centre_of_mass",
     "coverage",
     "coverage_of_poses",
+    "locomotion_name",
+    "make",
     "push_shape",
     "register_envs",
     "reward_from_coverage",
     "shape_area",
+    "simulable",
 ]
 
 MAX_EPISODE_STEPS = 300
@@ -57,6 +66,22 @@ def push_shape(env_id: str | None) -> str | None:
         return None
     shape = spec.kwargs.get("shape")
     return str(shape) if shape else None
+
+
+def make(env_id: str, render_mode: str | None = None, size: int = 192) -> Any:
+    """The env ``env_id``; every didi env takes ``reset(options={"state": obs})``."""
+    if locomotion_name(env_id) is not None and env_id in gym.registry:
+        return make_locomotion(env_id, render_mode, size)
+    if render_mode is not None and push_shape(env_id) is not None:
+        return gym.make(env_id, render_mode=render_mode, render_size=size)
+    return gym.make(env_id, render_mode=render_mode)
+
+
+def simulable(env_id: str | None) -> bool:
+    """Whether ``make(env_id)`` can work here (a known id, its physics installed)."""
+    if not env_id or env_id not in gym.registry:
+        return False
+    return locomotion_name(env_id) is None or mujoco_available()
 
 
 def register_envs() -> None:

@@ -1,11 +1,23 @@
-"""Gym-MuJoCo locomotion: D4RL's normalised score.
+"""Gym-MuJoCo locomotion: HalfCheetah, Hopper and Walker2d through Gymnasium's MuJoCo envs,
+and D4RL's normalised score.
 
 score = 100 * (R - R_random) / (R_expert - R_random), with D4RL's reference returns per
 environment (the same for its medium, medium-replay and medium-expert datasets).
+
+The envs are Gymnasium's own (``HalfCheetah-v4`` is closest to D4RL's dynamics, ``-v5``
+works too) wrapped so that ``reset(options={"state": obs})`` puts the body in the state an
+observation describes, as the Push envs do: rollouts start from dataset states and clips
+replay recorded episodes. The observation leaves out the torso's x position, so a state
+set this way starts at x = 0 (no reward depends on x, only on its velocity).
 """
 
 from __future__ import annotations
 
+import os
+import warnings
+from typing import Any
+
+import gymnasium as gym
 import numpy as np
 import numpy.typing as npt
 
@@ -17,10 +29,19 @@ D4RL_REFERENCE: dict[str, tuple[float, float]] = {
     "hopper": (-20.272305, 3234.3),
     "walker2d": (1.629008, 4592.3),
 }
+# name -> Gymnasium id of the default version
+LOCOMOTION_IDS: dict[str, str] = {
+    "halfcheetah": "HalfCheetah-v4",
+    "hopper": "Hopper-v4",
+    "walker2d": "Walker2d-v4",
+}
+INSTALL_HINT = 'install the MuJoCo extra: pip install "didi-cli[mujoco]"'
 
 
-def locomotion_name(env_id: str) -> str | None:
+def locomotion_name(env_id: str | None) -> str | None:
     """``HalfCheetah-v4`` / ``halfcheetah-medium-v2`` -> ``halfcheetah``; None if not one."""
+    if not env_id:
+        return None
     key = env_id.lower().replace("-", "").replace("_", "")
     return next((name for name in D4RL_REFERENCE if key.startswith(name)), None)
 
@@ -35,3 +56,94 @@ def normalized_score(env_id: str, returns: npt.ArrayLike) -> npt.NDArray[np.floa
         )
     low, high = D4RL_REFERENCE[name]
     return 100.0 * (np.asarray(returns, dtype=np.float64) - low) / (high - low)
+
+
+def mujoco_available() -> bool:
+    try:
+        import mujoco  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def make_locomotion(env_id: str, render_mode: str | None = None, size: int = 192) -> Any:
+    """Gymnasium's env ``env_id``, resettable to an observation; renders offscreen."""
+    # headless: EGL renders without a display (Mesa's software EGL where there is no GPU)
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    if not mujoco_available():
+        raise UsageError(
+            f"{env_id} needs the mujoco package, which is not installed", hint=INSTALL_HINT
+        )
+    kwargs: dict[str, Any] = {}
+    if render_mode is not None:
+        kwargs = {"render_mode": render_mode, "width": size, "height": size}
+    try:
+        with warnings.catch_warnings():  # v4 is chosen on purpose: D4RL's dynamics
+            warnings.filterwarnings("ignore", message=".*is out of date.*")
+            env = gym.make(env_id, **kwargs)
+    except gym.error.DependencyNotInstalled as e:
+        raise UsageError(f"{env_id} cannot be made: {e}", hint=INSTALL_HINT) from e
+    return StateReset(env)
+
+
+def render_check(env: Any) -> npt.NDArray[np.uint8]:
+    """One frame, or a usage error that names the GL backend that failed."""
+    try:
+        return np.asarray(env.render(), dtype=np.uint8)
+    except Exception as e:  # the GL layers raise many kinds of error
+        backend = os.environ.get("MUJOCO_GL", "")
+        raise UsageError(
+            f"MuJoCo cannot render offscreen with MUJOCO_GL={backend} ({type(e).__name__}: {e})",
+            hint="install an offscreen GL (Mesa's EGL: libegl1, or osmesa) or set MUJOCO_GL",
+        ) from e
+
+
+class StateReset(gym.Wrapper):
+    """``reset(options={"state": obs})`` sets qpos/qvel from a locomotion observation."""
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[Any, dict[str, Any]]:
+        options = dict(options or {})
+        state = options.pop("state", None)
+        x = options.pop("x", 0.0)
+        obs, info = self.env.reset(seed=seed, options=options or None)
+        if state is None:
+            return obs, info
+        base: Any = self.env.unwrapped  # a MujocoEnv
+        flat = np.asarray(state, dtype=np.float64)
+        if flat.shape != obs.shape:
+            raise UsageError(
+                f"state has shape {flat.shape}; {base.spec.id} observations are {obs.shape}",
+                hint="pass an observation of this env",
+            )
+        nq = base.model.nq
+        # x: where the torso is (a replay keeps its path)
+        base.set_state(np.concatenate([[float(x)], flat[: nq - 1]]), flat[nq - 1 :])
+        return base._get_obs(), info
+
+
+# per env: (index of the torso's x velocity in the observation, seconds per env step)
+_VELOCITY: dict[str, tuple[int, float]] = {
+    "halfcheetah": (8, 0.05),
+    "hopper": (5, 0.008),
+    "walker2d": (8, 0.008),
+}
+TORSO_PATH = "torso (x, z) in metres every {every}th step; x integrated from its velocity"
+
+
+def torso_path(
+    env_id: str, observations: npt.NDArray[np.floating], lengths: npt.NDArray[np.integer]
+) -> npt.NDArray[np.float64]:
+    """(N, T+1, 2): the torso's x (from its velocity, 0 at the start) and height z per step;
+    after an episode ends (``lengths``) the torso stays where it was."""
+    name = locomotion_name(env_id)
+    if name is None:
+        raise UsageError(f"{env_id} is not a locomotion env", hint="use a MuJoCo walker's id")
+    index, dt = _VELOCITY[name]
+    obs = np.asarray(observations, dtype=np.float64)
+    steps = np.arange(obs.shape[1] - 1)
+    moving = steps[None, :] < np.asarray(lengths)[:, None]
+    dx = np.where(moving, obs[:, :-1, index] * dt, 0.0)
+    x = np.concatenate([np.zeros((len(obs), 1)), np.cumsum(dx, axis=1)], axis=1)
+    return np.stack([x, obs[:, :, 0]], axis=-1)

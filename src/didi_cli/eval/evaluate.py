@@ -14,6 +14,7 @@ from didi_cli.api import Behaviour, open_behaviour
 from didi_cli.config import Config
 from didi_cli.data.episodes import read_eval_labels
 from didi_cli.data.windows import Segments, make_segments
+from didi_cli.envs.locomotion import TORSO_PATH, locomotion_name, normalized_score, torso_path
 from didi_cli.errors import UsageError
 from didi_cli.eval import metrics as M
 from didi_cli.eval.rollout import Rollouts, can_simulate, rollout
@@ -33,6 +34,7 @@ class EvalConfig(Config):
     max_steps: int | None = Field(default=None, gt=0)
     repeats: int = Field(default=20, gt=0)
     replan_every: int = Field(default=1, gt=0)  # actions executed per plan (1: the first only)
+    clip_steps: int = Field(default=400, ge=0)  # locomotion: a GIF of each skill's first episode
     seed: int = 0
 
 
@@ -173,6 +175,9 @@ def evaluate(
         assert view.env_id is not None
         results = _rollouts(skills, view, starts[:episodes], config, labels, out, per_skill)
         notes["env"] = view.env_id
+        if locomotion_name(view.env_id) is not None:
+            every = int(out.pop("rollout_feature_space_every", 1))
+            notes["rollout_feature_space"] = TORSO_PATH.format(every=every)
     elif planner and config.episodes > 0:
         notes["rollouts"] = "skipped for a planner; --set planner_episodes=N runs them"
     return Evaluation(out, per_skill, notes, starts, segments, results, real)
@@ -291,6 +296,9 @@ def _rollouts(
                 ),
             }
         )
+    if locomotion_name(view.env_id) is not None:
+        _locomotion(view.env_id, results, config, out, per_skill)
+        return results
     out["success_rate"] = round(float(np.mean([r.success.mean() for r in results])), 6)
     out["return_mean"] = round(float(np.mean([r.returns.mean() for r in results])), 6)
     cov = [float(f["coverage"]) for r in results for f in r.final_info if "coverage" in f]
@@ -319,6 +327,54 @@ def _rollouts(
                 covered.add(best)
         out["rollout_mode_coverage"] = round(len(covered) / len(centroids), 6)
     return results
+
+
+def _locomotion(
+    env_id: str,
+    results: list[Rollouts],
+    config: EvalConfig,
+    out: dict[str, float],
+    per_skill: list[dict[str, Any]],
+) -> None:
+    """Returns and D4RL normalised scores per skill (mean and standard error over episodes),
+    and diversity of the closed-loop episodes in the torso-path space."""
+
+    def se(v: np.ndarray) -> float:
+        return float(v.std(ddof=1) / np.sqrt(len(v))) if len(v) > 1 else 0.0
+
+    for info, r in zip(per_skill, results, strict=True):
+        score = normalized_score(env_id, r.returns)
+        info.pop("final_coverage", None)
+        info.pop("success", None)
+        info.update(
+            {
+                "return": round(float(r.returns.mean()), 2),
+                "return_se": round(se(r.returns), 2),
+                "normalized_score": round(float(score.mean()), 2),
+                "normalized_score_se": round(se(score), 2),
+                "episode_length": round(float(r.lengths.mean()), 1),
+            }
+        )
+    returns = np.concatenate([r.returns for r in results])
+    out["return_mean"] = round(float(returns.mean()), 4)
+    out["normalized_score_mean"] = round(float(normalized_score(env_id, returns).mean()), 4)
+    out["normalized_score_min_skill"] = min(p["normalized_score"] for p in per_skill)
+    # one shared length, so every episode has the same feature: the shortest episode's
+    steps = int(min(r.observations.shape[1] for r in results))
+    every = max(1, (steps - 1) // 20)
+    paths = [torso_path(env_id, r.observations[:, :steps], r.lengths)[:, ::every] for r in results]
+    feats = np.concatenate([p.reshape(len(p), -1) for p in paths])
+    skill_of = np.concatenate([np.full(len(p), i) for i, p in enumerate(paths)])
+    rng = np.random.default_rng(config.seed)
+    if len(feats) > 1:
+        _with_ci("rollout_diversity", [M.diversity(feats, rng) for _ in range(config.repeats)], out)
+        if min(len(p) for p in paths) > 1:
+            values = [M.multimodality(feats, skill_of, rng) for _ in range(config.repeats)]
+            _with_ci("rollout_multimodality", values, out)
+    final_x = [float(p[:, -1, 0].mean()) for p in paths]
+    for info, x in zip(per_skill, final_x, strict=True):
+        info["distance"] = round(x, 2)
+    out["rollout_feature_space_every"] = float(every)
 
 
 def export(

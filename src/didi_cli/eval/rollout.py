@@ -36,21 +36,15 @@ class Rollouts:
 
 
 def make_env(env_id: str) -> Any:
-    import gymnasium as gym
+    from didi_cli.envs import make
 
-    import didi_cli.envs  # noqa: F401  (registers the didi ids)
-
-    return gym.make(env_id)
+    return make(env_id)
 
 
 def can_simulate(env_id: str | None) -> bool:
-    if not env_id:
-        return False
-    import gymnasium as gym
+    from didi_cli.envs import simulable
 
-    import didi_cli.envs  # noqa: F401
-
-    return env_id in gym.registry
+    return simulable(env_id)
 
 
 def episode_limit(env_id: str) -> int:
@@ -64,6 +58,12 @@ def episode_limit(env_id: str) -> int:
 
 def require_simulator(env_id: str | None, dataset_ref: str, why: str) -> str:
     """``env_id`` if it can be simulated, else a usage error saying ``why`` it must be."""
+    from didi_cli.envs import locomotion_name, simulable
+
+    if env_id is not None and locomotion_name(env_id) is not None and not simulable(env_id):
+        from didi_cli.envs.locomotion import INSTALL_HINT
+
+        raise UsageError(f"{why}, and {env_id} needs the mujoco package", hint=INSTALL_HINT)
     if env_id is None or not can_simulate(env_id):
         raise UsageError(
             f"{dataset_ref} has no simulator (env {env_id or 'none'})",

@@ -23,6 +23,10 @@ def skills_figure(
     start state); bottom row, when given: closed-loop rollouts. Push: agent path (thin)
     and block path (thick) on the 512x512 workspace, the first start pose in green and
     where it ended in grey; other domains: the first two state dimensions."""
+    from didi_cli.envs import locomotion_name
+
+    if rollouts and env_id is not None and locomotion_name(env_id) is not None:
+        return locomotion_figure(path, env_id, rollouts, labels=labels, title=title)
     import matplotlib
 
     matplotlib.use("Agg")
@@ -49,6 +53,41 @@ def skills_figure(
             _draw_paths(ax, paths, colour, shape)
             name = labels[i] if labels else f"skill {i}"
             ax.set_title(f"{name} ({kind})", fontsize=8)
+    return _save(fig, path, title, dpi=90)
+
+
+def locomotion_figure(
+    path: Path,
+    env_id: str,
+    rollouts: list[Any],
+    *,
+    labels: list[str] | None = None,
+    title: str = "",
+) -> Path:
+    """The skills' closed-loop state trajectories over time, a colour per skill and a thin
+    line per episode: distance travelled (torso x), torso height and torso angle."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from didi_cli.envs.locomotion import torso_path
+
+    rows = (("distance x (m)", None), ("torso height z (m)", 0), ("torso angle (rad)", 1))
+    fig, axes = plt.subplots(len(rows), 1, figsize=(7.0, 6.5), sharex=True, layout="constrained")
+    for i, r in enumerate(rollouts):
+        colour = plt.get_cmap("tab10")(i % 10)
+        x = torso_path(env_id, r.observations, r.lengths)[..., 0]
+        for j, length in enumerate(r.lengths.tolist()):
+            t = np.arange(length + 1)
+            for ax, (_, dim) in zip(axes, rows, strict=True):
+                y = x[j, : length + 1] if dim is None else r.observations[j, : length + 1, dim]
+                label = (labels[i] if labels else f"skill {i}") if j == 0 and dim is None else None
+                ax.plot(t, y, color=colour, lw=0.8, alpha=0.7, label=label)
+    for ax, (name, _) in zip(axes, rows, strict=True):
+        ax.set_ylabel(name, fontsize=8)
+    axes[-1].set_xlabel("step", fontsize=8)
+    axes[0].legend(fontsize=7, loc="best")
     return _save(fig, path, title, dpi=90)
 
 

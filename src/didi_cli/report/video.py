@@ -17,22 +17,29 @@ def replay_frames(
     every: int = 1,
     size: int = 192,
 ) -> list[npt.NDArray[np.uint8]] | None:
-    """Frames of a recorded episode, by setting the env to each state; None where the env
-    cannot be set to a state (``reset(options={"state": ...})``). ``border``: a colour
+    """Frames of a recorded episode, by setting the env to each state (Push, MuJoCo
+    locomotion); None for other envs. ``border``: a colour
     per step, drawn round the frame (the skill in control)."""
-    import gymnasium as gym
+    from didi_cli.envs import locomotion_name, make, push_shape, simulable
+    from didi_cli.envs.locomotion import render_check, torso_path
 
-    import didi_cli.envs  # noqa: F401  (registers the didi ids)
-    from didi_cli.envs import push_shape
-
-    if push_shape(env_id) is None:
+    walker = locomotion_name(env_id) is not None
+    if not simulable(env_id) or (push_shape(env_id) is None and not walker):
         return None
-    env = gym.make(env_id, render_mode="rgb_array", render_size=size)
+    # a walker's observation leaves out where its torso is: replay along the integrated path
+    obs = np.asarray(observations)
+    xs = torso_path(env_id, obs[None], np.array([len(obs) - 1]))[0, :, 0] if walker else None
+    env = make(env_id, render_mode="rgb_array", size=size)
     frames = []
     try:
         for t in range(0, len(observations), every):
-            env.reset(options={"state": np.asarray(observations[t], dtype=np.float64)})
-            frame = np.asarray(env.render(), dtype=np.uint8).copy()
+            options: dict[str, float | npt.NDArray[np.float64]] = {
+                "state": np.asarray(observations[t], dtype=np.float64)
+            }
+            if xs is not None:
+                options["x"] = float(xs[t])
+            env.reset(options=options)
+            frame = render_check(env).copy()
             if border is not None:
                 colour = border[min(t, len(border) - 1)]
                 frame[:4], frame[-4:], frame[:, :4], frame[:, -4:] = colour, colour, colour, colour

@@ -82,7 +82,8 @@ class SkillConfig(Config):
     policy_residual: bool = False  # later states as offsets from the given one
     diversity_weight: float = Field(default=1.0, ge=0.0)
     prior_weight: float = Field(default=50.0, ge=0.0)
-    reward_weight: float = Field(default=0.0, ge=0.0)
+    reward_weight: float = Field(default=0.0, ge=0.0)  # the reward term, R(tau) per step
+    reward_fit_steps: int = Field(default=2000, ge=0)  # R(tau) is fitted before training
     prior_target: Literal["ddim", "one-step", "nearest-sample"] = "nearest-sample"
     target_steps: int = Field(default=2, ge=1)
     bank_states: int = Field(default=2048, gt=0)
@@ -148,9 +149,9 @@ class DIDIObjective:
         self.starts, self.val_starts = starts, val_starts
         self.policy_opt = torch.optim.Adam(policy.parameters(), lr=config.learning_rate)
         self.disc_opt = torch.optim.Adam(disc.parameters(), lr=config.disc_learning_rate)
-        self.reward_opt = (
-            torch.optim.Adam(reward.parameters(), lr=1e-3) if reward is not None else None
-        )
+        self.reward_fit: dict[str, float] = {}
+        if reward is not None and reward_batches is not None:
+            self.reward_fit = fit_reward(reward, *reward_batches, config)
 
     @torch.no_grad()
     def _sample_bank(
@@ -178,8 +179,6 @@ class DIDIObjective:
             "policy": self.policy_opt,
             "discriminator": self.disc_opt,
         }
-        if self.reward_opt is not None:
-            opts["reward"] = self.reward_opt
         return opts
 
     def _batch(
@@ -268,18 +267,6 @@ class DIDIObjective:
         self.disc_opt.step()
         out = {k: float(v.detach()) for k, v in parts.items()}
         out["loss/discriminator"] = float(disc_loss.detach())
-        if (
-            self.reward is not None
-            and self.reward_opt is not None
-            and self.reward_batches is not None
-        ):
-            batches, targets = self.reward_batches
-            idx = torch.randint(0, len(batches), (c.batch_size,), device=targets.device)
-            r_loss = F.mse_loss(self.reward(batches.take(idx)), targets[idx])
-            self.reward_opt.zero_grad(set_to_none=True)
-            r_loss.backward()
-            self.reward_opt.step()
-            out["loss/reward_model"] = float(r_loss.detach())
         return out
 
     def validate(self) -> dict[str, float]:
@@ -290,11 +277,43 @@ class DIDIObjective:
         _, parts, segment = self._losses(s, z, bank)
         acc = (self.disc(segment).argmax(-1) == z).float().mean()
         torch.set_rng_state(state)
-        return {
+        out = {
             "val/prior_reg": float(parts["loss/prior_reg"]),
             "val/diversity": float(parts["objective/diversity"]),
             "val/train_discriminator_accuracy": float(acc),
+            **self.reward_fit,
         }
+        if "objective/reward" in parts:
+            out["val/reward"] = float(parts["objective/reward"])
+        return out
+
+
+def fit_reward(
+    reward: RewardModel,
+    batches: SegmentBatches,
+    targets: torch.Tensor,
+    config: SkillConfig,
+) -> dict[str, float]:
+    """Fits R(tau) to the segments' mean per-step reward before any policy step, then
+    freezes it: an untrained reward model would steer the policy at random. Returns its
+    fit on a held-out tenth of the segments (R^2; 1 is perfect, 0 predicts the mean)."""
+    gen = torch.Generator(device="cpu").manual_seed(config.seed + 7)
+    order = torch.randperm(len(batches), generator=gen).to(targets.device)
+    held = max(1, len(order) // 10)
+    val_idx, train_idx = order[:held], order[held:]
+    opt = torch.optim.Adam(reward.parameters(), lr=1e-3)
+    for _ in range(config.reward_fit_steps):
+        pick = train_idx[torch.randint(0, len(train_idx), (256,), generator=gen).to(order.device)]
+        loss = F.mse_loss(reward(batches.take(pick)), targets[pick])
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+    reward.requires_grad_(False).eval()
+    with torch.no_grad():
+        pred = torch.cat([reward(batches.take(part)) for part in val_idx.split(4096)])
+    truth = targets[val_idx]
+    r2 = 1.0 - float(((pred - truth) ** 2).mean() / truth.var().clamp(min=1e-12))
+    return {"reward_model/heldout_r2": r2}
 
 
 def _start_states(view: DatasetView, ids: np.ndarray, starts: str) -> np.ndarray:
@@ -331,7 +350,10 @@ def train_skills(
     dev = resolve_device(device)
     seed_everything(config.seed)
     prior = load_prior(prior_artifact).to(dev).requires_grad_(False)
-    wanted = PRIOR_MODEL[config.method]
+    # the reward-guided single policy is DIDI's objective with one skill: the same prior and
+    # reward terms, no diversity term (log q(z | tau) = 0 with one z)
+    guided_single = config.method == "single" and config.reward_weight > 0
+    wanted = "diffusion" if guided_single else PRIOR_MODEL[config.method]
     model = "vae" if isinstance(prior, TrajectoryVAE) else "diffusion"
     if wanted is not None and model != wanted:
         raise UsageError(
@@ -424,7 +446,7 @@ def _publish_planner(
             hint=f"pass --prior {gc['prior']}",
         )
     keep = ["skills", "obs_dim", "act_dim", "horizon", "dataset"]
-    keep += ["disc_hidden", "disc_start", "disc_actions"]
+    keep += ["disc_hidden", "disc_start", "disc_actions", "reward_weight"]
     run_config = {
         **config.model_dump(mode="json"),
         **{key: gc[key] for key in keep if key in gc},
@@ -432,8 +454,15 @@ def _publish_planner(
         "guide": guide.ref,
         "skill_encoding": "one-hot",
     }
+    if config.planner.reward_weight > 0 and not guide.has_file(REWARD_FILE):
+        raise UsageError(
+            f"planner.reward_weight > 0, but {guide.ref} has no reward model",
+            hint="guide with skills trained with --set reward_weight=W (W > 0)",
+        )
     with store.draft("skills", name) as draft:
         shutil.copy(guide.file(DISCRIMINATOR_FILE), draft.dir / DISCRIMINATOR_FILE)
+        if guide.has_file(REWARD_FILE):
+            shutil.copy(guide.file(REWARD_FILE), draft.dir / REWARD_FILE)
         draft.config = run_config
         draft.parents = [
             prior_artifact.as_parent("prior"),
@@ -536,3 +565,14 @@ def load_discriminator(artifact: Artifact) -> Discriminator:
     )
     disc.load_state_dict(load_weights(artifact.file(DISCRIMINATOR_FILE)))
     return disc.eval()
+
+
+def load_reward(artifact: Artifact) -> RewardModel | None:
+    """The skills artifact's reward model R(tau), or None where it was trained without one."""
+    if not artifact.has_file(REWARD_FILE):
+        return None
+    c = artifact.manifest.config
+    dim = int(c["obs_dim"]) + int(c["act_dim"])
+    reward = RewardModel(int(c["horizon"]), dim, int(c["disc_hidden"]))
+    reward.load_state_dict(load_weights(artifact.file(REWARD_FILE)))
+    return reward.eval()

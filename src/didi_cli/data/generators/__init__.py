@@ -10,10 +10,21 @@ from collections.abc import Callable
 from pydantic import BaseModel
 
 from didi_cli.data.episodes import Episodes, EvalLabels
+from didi_cli.data.generators.locomotion_mix import (
+    LocomotionMixConfig,
+    generate_locomotion_mix,
+)
 from didi_cli.data.generators.push_mix import PushMixConfig, generate_push_mix
 
-__all__ = ["GENERATORS", "PushMixConfig", "generate_push_mix"]
+__all__ = [
+    "GENERATORS",
+    "LocomotionMixConfig",
+    "PushMixConfig",
+    "generate_locomotion_mix",
+    "generate_push_mix",
+]
 
 GENERATORS: dict[str, tuple[type[BaseModel], Callable[..., tuple[Episodes, EvalLabels]]]] = {
     "push-mix": (PushMixConfig, generate_push_mix),
+    "locomotion-mix": (LocomotionMixConfig, generate_locomotion_mix),
 }
