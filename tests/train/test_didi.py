@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 
 from didi_cli.models.diffusion import DiffusionPrior, PriorConfig
-from didi_cli.models.skills import Discriminator, SkillPolicy
+from didi_cli.models.skills import Discriminator, RewardModel, SkillPolicy
 from didi_cli.train.didi import DIDIObjective, SkillConfig
 
 OBS, ACT, H = 5, 2, 8
@@ -47,6 +47,31 @@ def test_nearest_sample_target_is_the_closest_bank_sample() -> None:
     target, weight = obj.prior_target(segment, obj.starts, bank)
     torch.testing.assert_close(target, bank[torch.arange(4), pick])
     torch.testing.assert_close(weight, torch.ones(4))
+
+
+def test_a_rewarded_target_trades_nearness_for_reward() -> None:
+    obj = objective(prior_target="nearest-sample", bank_states=4, bank_samples=3, reward_weight=1.0)
+    assert obj.bank is not None
+    bank = obj.bank
+    segment = bank[:, 0] + 0.01 * torch.randn(4, H, OBS + ACT)  # nearest: sample 0
+    far = ((bank - segment[:, None]) ** 2).mean(dim=(2, 3))
+    rewards = torch.zeros(4, 3)
+    rewards[:, 2] = far[:, 2] + 0.5  # sample 2 pays more than it is further away
+    target, _ = obj.prior_target(segment, obj.starts, bank, rewards)
+    torch.testing.assert_close(target, bank[:, 2])
+    rewards[:, 2] = far[:, 2] - 0.5  # not enough: the nearest still wins
+    target, _ = obj.prior_target(segment, obj.starts, bank, rewards)
+    torch.testing.assert_close(target, bank[:, 0])
+
+
+def test_reward_model_reads_the_first_state_and_the_actions_only() -> None:
+    reward = RewardModel(H, OBS, ACT, 16)
+    segment = torch.randn(2, H, OBS + ACT)
+    moved = segment.clone()
+    moved[:, 1:, :OBS] += 5.0  # later planned states change, actions do not
+    torch.testing.assert_close(reward(segment), reward(moved))
+    moved[:, 0, OBS:] += 1.0
+    assert not torch.allclose(reward(segment), reward(moved))
 
 
 def test_ddim_target_keeps_the_state_and_moves_the_rest() -> None:

@@ -62,7 +62,7 @@ def fetch_data(
     if name is None:
         raise UsageError("fetch-data needs a dataset NAME", hint="see `didi fetch-data --list`")
     st = open_store(store)
-    with progress_bar("download", bytes_=True) as dl, progress_bar("episodes") as eps:
+    with progress_bar("download", bytes_=True) as dl, progress_bar("generate") as eps:
         result = fetch(
             st,
             name,

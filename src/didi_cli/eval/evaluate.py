@@ -298,6 +298,8 @@ def _rollouts(
         )
     if locomotion_name(view.env_id) is not None:
         _locomotion(view.env_id, results, config, out, per_skill)
+        if labels is not None:
+            _behaviour_of_rollouts(view, labels, results, per_skill)
         return results
     out["success_rate"] = round(float(np.mean([r.success.mean() for r in results])), 6)
     out["return_mean"] = round(float(np.mean([r.returns.mean() for r in results])), 6)
@@ -375,6 +377,22 @@ def _locomotion(
     for info, x in zip(per_skill, final_x, strict=True):
         info["distance"] = round(x, 2)
     out["rollout_feature_space_every"] = float(every)
+
+
+def _behaviour_of_rollouts(
+    view: DatasetView, labels: Any, results: list[Rollouts], per_skill: list[dict[str, Any]]
+) -> None:
+    """Evaluation only: the labelled behaviour whose mean state (posture and speed, in std
+    units) is nearest each skill's closed-loop episodes' mean state."""
+    ep = view.episodes
+    scale = ep.observations.std(axis=0) + 1e-8
+    modes = np.unique(labels.mode)
+    centres = np.stack([ep.observations[labels.mode == j].mean(0) for j in modes]) / scale
+    for info, r in zip(per_skill, results, strict=True):
+        steps = np.arange(r.observations.shape[1])[None, :] <= r.lengths[:, None]
+        mean = (r.observations * steps[..., None]).sum((0, 1)) / steps.sum()
+        best = int(modes[np.argmin((((mean / scale) - centres) ** 2).sum(-1))])
+        info["rollout_mode"] = labels.names[best] if labels.names else best
 
 
 def export(

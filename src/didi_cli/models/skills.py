@@ -119,11 +119,21 @@ class Discriminator(nn.Module):
 
 
 class RewardModel(nn.Module):
-    """R(tau): the mean per-step reward of a normalised segment, regressed on dataset rewards."""
+    """R(tau): the mean per-step reward of a normalised segment, regressed on dataset rewards.
 
-    def __init__(self, horizon: int, dim: int, hidden: int) -> None:
+    It reads the segment's first state and its actions, not the later states: those follow
+    from the actions, and a policy that could raise R by planning states alone would raise
+    it in plans its executed actions never reach (measured on halfcheetah-mix: with the
+    whole segment as input, predicted reward rose above the data's best while closed-loop
+    returns fell).
+    """
+
+    def __init__(self, horizon: int, obs_dim: int, act_dim: int, hidden: int) -> None:
         super().__init__()
-        self.net = mlp(horizon * dim, hidden, 1)
+        self.obs_dim = obs_dim
+        self.net = mlp(obs_dim + horizon * act_dim, hidden, 1)
 
     def forward(self, segment: torch.Tensor) -> torch.Tensor:
-        return self.net(segment.flatten(1)).squeeze(-1)
+        first = segment[:, 0, : self.obs_dim]
+        actions = segment[:, :, self.obs_dim :].flatten(1)
+        return self.net(torch.cat([first, actions], dim=-1)).squeeze(-1)

@@ -84,6 +84,10 @@ class SkillConfig(Config):
     prior_weight: float = Field(default=50.0, ge=0.0)
     reward_weight: float = Field(default=0.0, ge=0.0)  # the reward term, R(tau) per step
     reward_fit_steps: int = Field(default=2000, ge=0)  # R(tau) is fitted before training
+    # how the reward acts: "target": it picks, among the prior's samples at a state, the one
+    # the policy is pulled to (mean squared distance - reward_weight * R); "gradient": the
+    # paper's term, -reward_weight * R(policy output), followed by gradient
+    reward_via: Literal["target", "gradient"] = "target"
     prior_target: Literal["ddim", "one-step", "nearest-sample"] = "nearest-sample"
     target_steps: int = Field(default=2, ge=1)
     bank_states: int = Field(default=2048, gt=0)
@@ -98,6 +102,9 @@ class SkillConfig(Config):
     disc_start: bool = False  # the discriminator also sees the segment's first state
     disc_actions: bool = False  # the discriminator also sees the segment's actions
     starts: Literal["any", "initial"] = "any"
+    # with starts=any: the share of training states taken from the first `horizon` steps of
+    # episodes, where behaviours that share a start part (rare among all states)
+    early_fraction: float = Field(default=0.0, ge=0.0, lt=1.0)
     batch_size: int = Field(default=64, gt=0)
     learning_rate: float = Field(default=1e-3, gt=0.0)  # halves roughness vs 2e-4 (g1)
     disc_learning_rate: float = Field(default=2e-4, gt=0.0)
@@ -150,8 +157,14 @@ class DIDIObjective:
         self.policy_opt = torch.optim.Adam(policy.parameters(), lr=config.learning_rate)
         self.disc_opt = torch.optim.Adam(disc.parameters(), lr=config.disc_learning_rate)
         self.reward_fit: dict[str, float] = {}
+        self.bank_reward: torch.Tensor | None = None
+        self.val_bank_reward: torch.Tensor | None = None
         if reward is not None and reward_batches is not None:
             self.reward_fit = fit_reward(reward, *reward_batches, config)
+            if self.bank is not None and self.val_bank is not None:
+                # the prior's own samples, where R was fitted: rated once, for the target
+                self.bank_reward = _rate(reward, self.bank)
+                self.val_bank_reward = _rate(reward, self.val_bank)
 
     @torch.no_grad()
     def _sample_bank(
@@ -189,11 +202,16 @@ class DIDIObjective:
         return starts[idx], z, idx
 
     def prior_target(
-        self, segment: torch.Tensor, state: torch.Tensor, bank: torch.Tensor | None = None
+        self,
+        segment: torch.Tensor,
+        state: torch.Tensor,
+        bank: torch.Tensor | None = None,
+        bank_reward: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """(detached target segment, per-sample weight) for the prior regulariser.
 
-        bank: (B, S, H, D) prior samples at each row's start state, for "nearest-sample".
+        bank: (B, S, H, D) prior samples at each row's start state, for "nearest-sample";
+        bank_reward: (B, S) their rewards R(tau) when the reward acts through the target.
         """
         c, prior = self.config, self.prior
         b = segment.shape[0]
@@ -206,7 +224,9 @@ class DIDIObjective:
             return target, torch.ones(b, device=segment.device)
         big_n = prior.num_steps
         if bank is not None:
-            dist = ((bank - segment.detach()[:, None]) ** 2).sum(dim=(2, 3))
+            dist = ((bank - segment.detach()[:, None]) ** 2).mean(dim=(2, 3))
+            if bank_reward is not None and c.reward_via == "target":
+                dist = dist - c.reward_weight * bank_reward  # near, and rewarding
             nearest = bank[torch.arange(b, device=bank.device), dist.argmin(dim=1)]
             return nearest, torch.ones(b, device=segment.device)
         low = int(c.noise_low * (big_n - 1))
@@ -232,12 +252,16 @@ class DIDIObjective:
         return target, weight
 
     def _losses(
-        self, state: torch.Tensor, z: torch.Tensor, bank: torch.Tensor | None
+        self,
+        state: torch.Tensor,
+        z: torch.Tensor,
+        bank: torch.Tensor | None,
+        bank_reward: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, dict[str, torch.Tensor], torch.Tensor]:
         c = self.config
         onehot = F.one_hot(z, c.skills).float()
         segment = self.policy(state, onehot)
-        target, weight = self.prior_target(segment, state, bank)
+        target, weight = self.prior_target(segment, state, bank, bank_reward)
         # row 0 state is the given state in both; its action is the one executed
         err = ((segment - target) ** 2).mean(dim=(1, 2))
         prior_loss = (weight * err).mean()
@@ -248,7 +272,8 @@ class DIDIObjective:
         parts = {"loss/prior_reg": prior_loss, "objective/diversity": diversity}
         if self.reward is not None and c.reward_weight > 0:
             r = self.reward(segment).mean()
-            total = total - c.reward_weight * r
+            if c.reward_via == "gradient" or bank is None:
+                total = total - c.reward_weight * r
             parts["objective/reward"] = r
         return total, parts, segment
 
@@ -256,7 +281,8 @@ class DIDIObjective:
         c = self.config
         state, z, idx = self._batch(self.starts, c.batch_size)
         bank = self.bank[idx] if self.bank is not None else None
-        total, parts, segment = self._losses(state, z, bank)
+        rated = self.bank_reward[idx] if self.bank_reward is not None else None
+        total, parts, segment = self._losses(state, z, bank, rated)
         self.policy_opt.zero_grad(set_to_none=True)
         total.backward()
         self.policy_opt.step()
@@ -274,7 +300,8 @@ class DIDIObjective:
         torch.manual_seed(4321)
         s, z, idx = self._batch(self.val_starts, 512)
         bank = self.val_bank[idx] if self.val_bank is not None else None
-        _, parts, segment = self._losses(s, z, bank)
+        rated = self.val_bank_reward[idx] if self.val_bank_reward is not None else None
+        _, parts, segment = self._losses(s, z, bank, rated)
         acc = (self.disc(segment).argmax(-1) == z).float().mean()
         torch.set_rng_state(state)
         out = {
@@ -286,6 +313,13 @@ class DIDIObjective:
         if "objective/reward" in parts:
             out["val/reward"] = float(parts["objective/reward"])
         return out
+
+
+@torch.no_grad()
+def _rate(reward: RewardModel, bank: torch.Tensor) -> torch.Tensor:
+    flat = bank.flatten(0, 1)
+    rated = torch.cat([reward(part) for part in flat.split(4096)])
+    return rated.reshape(bank.shape[:2])
 
 
 def fit_reward(
@@ -316,13 +350,21 @@ def fit_reward(
     return {"reward_model/heldout_r2": r2}
 
 
-def _start_states(view: DatasetView, ids: np.ndarray, starts: str) -> np.ndarray:
+def _start_states(
+    view: DatasetView, ids: np.ndarray, starts: str, early_fraction: float = 0.0, horizon: int = 1
+) -> np.ndarray:
     episodes = view.episodes
+    first = episodes.episode_starts[ids]
     if starts == "initial":
-        return episodes.observations[episodes.episode_starts[ids]]
-    rows = np.concatenate(
-        [np.arange(episodes.episode_starts[i], episodes.episode_ends[i]) for i in ids]
-    )
+        return episodes.observations[first]
+    ends = episodes.episode_ends[ids]
+    rows = np.concatenate([np.arange(a, b) for a, b in zip(first, ends, strict=True)])
+    if early_fraction > 0:
+        early = np.concatenate(
+            [np.arange(a, min(a + horizon, b)) for a, b in zip(first, ends, strict=True)]
+        )
+        copies = round(early_fraction * len(rows) / ((1 - early_fraction) * len(early)))
+        rows = np.concatenate([rows, np.tile(early, max(copies, 1))])
     return episodes.observations[rows]
 
 
@@ -493,7 +535,7 @@ def _didi_objective(
         with_actions=config.disc_actions,
     ).to(dev)
     reward = (
-        RewardModel(horizon, obs_dim + act_dim, config.disc_hidden).to(dev)
+        RewardModel(horizon, obs_dim, act_dim, config.disc_hidden).to(dev)
         if config.reward_weight > 0
         else None
     )
@@ -502,8 +544,9 @@ def _didi_objective(
         return policy.normalize_state(torch.as_tensor(raw, device=dev))
 
     val_ids = view.val_ids if len(view.val_ids) else view.train_ids
-    starts = norm_states(_start_states(view, view.train_ids, config.starts))
-    val_starts = norm_states(_start_states(view, val_ids, config.starts))
+    early = (config.early_fraction, horizon)
+    starts = norm_states(_start_states(view, view.train_ids, config.starts, *early))
+    val_starts = norm_states(_start_states(view, val_ids, config.starts, *early))
     reward_batches = None
     if reward is not None:
         segments = make_segments(view.episodes, horizon).subset(view.train_ids)
@@ -572,7 +615,8 @@ def load_reward(artifact: Artifact) -> RewardModel | None:
     if not artifact.has_file(REWARD_FILE):
         return None
     c = artifact.manifest.config
-    dim = int(c["obs_dim"]) + int(c["act_dim"])
-    reward = RewardModel(int(c["horizon"]), dim, int(c["disc_hidden"]))
+    reward = RewardModel(
+        int(c["horizon"]), int(c["obs_dim"]), int(c["act_dim"]), int(c["disc_hidden"])
+    )
     reward.load_state_dict(load_weights(artifact.file(REWARD_FILE)))
     return reward.eval()
