@@ -82,3 +82,24 @@ def test_ddim_target_keeps_the_state_and_moves_the_rest() -> None:
     target, _ = obj.prior_target(segment, state)
     torch.testing.assert_close(target[:, 0, :OBS], state)
     assert not torch.allclose(target[:, 1:], segment[:, 1:])
+
+
+def test_early_fraction_is_the_share_of_states_from_the_first_steps() -> None:
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from didi_cli.data.episodes import from_episode_list
+    from didi_cli.train.didi import _start_states
+
+    obs = [np.arange(100, dtype=np.float32)[:, None] + 1000 * i for i in range(2)]
+    episodes = from_episode_list(obs, [np.zeros((100, 1))] * 2, source="test")
+    view = SimpleNamespace(episodes=episodes)
+    ids = np.arange(2)
+    plain = _start_states(view, ids, "any")  # type: ignore[arg-type]
+    assert len(plain) == 200
+    mixed = _start_states(view, ids, "any", 0.25, 10)  # type: ignore[arg-type]
+    early = (mixed[:, 0] % 1000) < 10
+    assert abs(early.mean() - (0.25 + 0.75 * 0.1)) < 0.02  # the added copies, plus their own
+    initial = _start_states(view, ids, "initial")  # type: ignore[arg-type]
+    np.testing.assert_array_equal(initial[:, 0], [0, 1000])

@@ -14,7 +14,13 @@ from didi_cli.api import Behaviour, open_behaviour
 from didi_cli.config import Config
 from didi_cli.data.episodes import read_eval_labels
 from didi_cli.data.windows import Segments, make_segments
-from didi_cli.envs.locomotion import TORSO_PATH, locomotion_name, normalized_score, torso_path
+from didi_cli.envs.locomotion import (
+    INSTALL_HINT,
+    TORSO_PATH,
+    locomotion_name,
+    normalized_score,
+    torso_path,
+)
 from didi_cli.errors import UsageError
 from didi_cli.eval import metrics as M
 from didi_cli.eval.rollout import Rollouts, can_simulate, rollout
@@ -173,13 +179,12 @@ def evaluate(
     results: list[Rollouts] = []
     if "rollouts" in want and episodes > 0 and can_simulate(view.env_id):
         assert view.env_id is not None
-        results = _rollouts(skills, view, starts[:episodes], config, labels, out, per_skill)
+        results = _rollouts(skills, view, starts[:episodes], config, labels, out, per_skill, notes)
         notes["env"] = view.env_id
-        if locomotion_name(view.env_id) is not None:
-            every = int(out.pop("rollout_feature_space_every", 1))
-            notes["rollout_feature_space"] = TORSO_PATH.format(every=every)
     elif planner and config.episodes > 0:
         notes["rollouts"] = "skipped for a planner; --set planner_episodes=N runs them"
+    elif "rollouts" in want and episodes > 0 and locomotion_name(view.env_id) is not None:
+        notes["rollouts"] = f"skipped: {view.env_id} needs the mujoco extra ({INSTALL_HINT})"
     return Evaluation(out, per_skill, notes, starts, segments, results, real)
 
 
@@ -273,6 +278,7 @@ def _rollouts(
     labels: Any,
     out: dict[str, float],
     per_skill: list[dict[str, Any]],
+    notes: dict[str, Any],
 ) -> list[Rollouts]:
     assert view.env_id is not None
     results = []
@@ -297,7 +303,7 @@ def _rollouts(
             }
         )
     if locomotion_name(view.env_id) is not None:
-        _locomotion(view.env_id, results, config, out, per_skill)
+        _locomotion(view.env_id, results, config, out, per_skill, notes)
         if labels is not None:
             _behaviour_of_rollouts(view, labels, results, per_skill)
         return results
@@ -337,6 +343,7 @@ def _locomotion(
     config: EvalConfig,
     out: dict[str, float],
     per_skill: list[dict[str, Any]],
+    notes: dict[str, Any],
 ) -> None:
     """Returns and D4RL normalised scores per skill (mean and standard error over episodes),
     and diversity of the closed-loop episodes in the torso-path space."""
@@ -376,7 +383,7 @@ def _locomotion(
     final_x = [float(p[:, -1, 0].mean()) for p in paths]
     for info, x in zip(per_skill, final_x, strict=True):
         info["distance"] = round(x, 2)
-    out["rollout_feature_space_every"] = float(every)
+    notes["rollout_feature_space"] = TORSO_PATH.format(every=every)
 
 
 def _behaviour_of_rollouts(

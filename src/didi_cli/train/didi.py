@@ -102,8 +102,9 @@ class SkillConfig(Config):
     disc_start: bool = False  # the discriminator also sees the segment's first state
     disc_actions: bool = False  # the discriminator also sees the segment's actions
     starts: Literal["any", "initial"] = "any"
-    # with starts=any: the share of training states taken from the first `horizon` steps of
-    # episodes, where behaviours that share a start part (rare among all states)
+    # with starts=any: copies of the states in episodes' first `horizon` steps are added to
+    # make up this share of the training states (there, behaviours that share a start still
+    # part; among all states they are rare)
     early_fraction: float = Field(default=0.0, ge=0.0, lt=1.0)
     batch_size: int = Field(default=64, gt=0)
     learning_rate: float = Field(default=1e-3, gt=0.0)  # halves roughness vs 2e-4 (g1)
