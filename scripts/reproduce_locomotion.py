@@ -97,8 +97,8 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--episodes", type=int, default=5)
     parser.add_argument("--planner-episodes", type=int, default=2)
-    parser.add_argument("--plans", type=int, default=16)
-    parser.add_argument("--plan-steps", type=int, default=10)
+    parser.add_argument("--plans", type=int, default=8)
+    parser.add_argument("--plan-steps", type=int, default=5)
     parser.add_argument("--jobs", type=int, default=2)
     a = parser.parse_args()
     started = time.time()
@@ -127,9 +127,8 @@ def main() -> None:
         " D4RL normalised score ± standard error over episodes; distance: metres the torso"
         " travelled. Diversity: mean distance between two episodes of any skills, in the"
         " torso-path space (x and height every 50th step, metres), ± its 95% interval over"
-        " repeats. behaviour: the labelled dataset behaviour whose mean state (posture and"
-        " speed) is nearest the skill's episodes' (evaluation labels; training never reads"
-        " them).",
+        " repeats. behaviour: the labelled dataset behaviour whose mean forward velocity is"
+        " nearest the skill's episodes' (evaluation labels; training never reads them).",
         "",
     ]
     verdicts = []

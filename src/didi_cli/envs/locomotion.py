@@ -132,15 +132,21 @@ _VELOCITY: dict[str, tuple[int, float]] = {
 TORSO_PATH = "torso (x, z) in metres every {every}th step; x integrated from its velocity"
 
 
+def forward_velocity_index(env_id: str) -> int:
+    """Where the torso's forward velocity sits in ``env_id``'s observation."""
+    name = locomotion_name(env_id)
+    if name is None:
+        raise UsageError(f"{env_id} is not a locomotion env", hint="use a MuJoCo walker's id")
+    return _VELOCITY[name][0]
+
+
 def torso_path(
     env_id: str, observations: npt.NDArray[np.floating], lengths: npt.NDArray[np.integer]
 ) -> npt.NDArray[np.float64]:
     """(N, T+1, 2): the torso's x (from its velocity, 0 at the start) and height z per step;
     after an episode ends (``lengths``) the torso stays where it was."""
-    name = locomotion_name(env_id)
-    if name is None:
-        raise UsageError(f"{env_id} is not a locomotion env", hint="use a MuJoCo walker's id")
-    index, dt = _VELOCITY[name]
+    index = forward_velocity_index(env_id)
+    dt = _VELOCITY[str(locomotion_name(env_id))][1]
     obs = np.asarray(observations, dtype=np.float64)
     steps = np.arange(obs.shape[1] - 1)
     moving = steps[None, :] < np.asarray(lengths)[:, None]

@@ -17,6 +17,7 @@ from didi_cli.data.windows import Segments, make_segments
 from didi_cli.envs.locomotion import (
     INSTALL_HINT,
     TORSO_PATH,
+    forward_velocity_index,
     locomotion_name,
     normalized_score,
     torso_path,
@@ -389,17 +390,19 @@ def _locomotion(
 def _behaviour_of_rollouts(
     view: DatasetView, labels: Any, results: list[Rollouts], per_skill: list[dict[str, Any]]
 ) -> None:
-    """Evaluation only: the labelled behaviour whose mean state (posture and speed, in std
-    units) is nearest each skill's closed-loop episodes' mean state."""
+    """Evaluation only: the labelled behaviour whose mean forward velocity is nearest each
+    skill's closed-loop episodes' (the built-in mixtures' behaviours differ by speed)."""
+    assert view.env_id is not None
+    index = forward_velocity_index(view.env_id)
     ep = view.episodes
-    scale = ep.observations.std(axis=0) + 1e-8
     modes = np.unique(labels.mode)
-    centres = np.stack([ep.observations[labels.mode == j].mean(0) for j in modes]) / scale
+    speeds = np.array([ep.observations[labels.mode == j, index].mean() for j in modes])
     for info, r in zip(per_skill, results, strict=True):
-        steps = np.arange(r.observations.shape[1])[None, :] <= r.lengths[:, None]
-        mean = (r.observations * steps[..., None]).sum((0, 1)) / steps.sum()
-        best = int(modes[np.argmin((((mean / scale) - centres) ** 2).sum(-1))])
+        moving = np.arange(r.observations.shape[1] - 1)[None, :] < r.lengths[:, None]
+        speed = float(r.observations[:, :-1, index][moving].mean())
+        best = int(modes[np.argmin(np.abs(speeds - speed))])
         info["rollout_mode"] = labels.names[best] if labels.names else best
+        info["speed"] = round(speed, 3)
 
 
 def export(
