@@ -66,6 +66,14 @@ def mujoco_available() -> bool:
     return True
 
 
+def _mujoco_warning(message: str) -> None:
+    """MuJoCo's warnings as Python warnings (by default it prints them and appends them to
+    MUJOCO_LOG.TXT in the working directory); Gymnasium's own model files trip the
+    settotalmass deprecation, which no user can act on."""
+    if "settotalmass" not in message:
+        warnings.warn(f"MuJoCo: {message}", RuntimeWarning, stacklevel=2)
+
+
 def make_locomotion(env_id: str, render_mode: str | None = None, size: int = 192) -> Any:
     """Gymnasium's env ``env_id``, resettable to an observation; renders offscreen."""
     # headless: EGL renders without a display (Mesa's software EGL where there is no GPU)
@@ -74,6 +82,9 @@ def make_locomotion(env_id: str, render_mode: str | None = None, size: int = 192
         raise UsageError(
             f"{env_id} needs the mujoco package, which is not installed", hint=INSTALL_HINT
         )
+    import mujoco
+
+    mujoco.set_mju_user_warning(_mujoco_warning)
     kwargs: dict[str, Any] = {}
     if render_mode is not None:
         kwargs = {"render_mode": render_mode, "width": size, "height": size}
