@@ -69,7 +69,8 @@ def skill_rows(method: str, out: dict[str, Any]) -> list[str]:
     return [
         f"| {method} | {p['skill']} | {p['return']:.0f} ± {p['return_se']:.0f}"
         f" | {p['normalized_score']:.1f} ± {p['normalized_score_se']:.1f}"
-        f" | {p['distance']:.0f} | {p.get('rollout_mode', '-')} |"
+        f" | {p['distance']:.0f} | {p['upside_down']:.1f} | {p['fell']:.1f}"
+        f" | {p.get('rollout_mode', '-')} |"
         for p in out["per_skill"]
     ]
 
@@ -125,7 +126,9 @@ def main() -> None:
         "Each skill runs closed loop (re-plan every step, first action executed) from the"
         " dataset's initial states, up to 1000 steps, stopping at termination: mean return and"
         " D4RL normalised score ± standard error over episodes; distance: metres the torso"
-        " travelled. Diversity: mean distance between two episodes of any skills, in the"
+        " travelled; on its back: the share of episodes that end with the torso upside down (a"
+        " flipped cheetah stops moving); fell: the share the env ended early. Diversity: mean"
+        " distance between two episodes of any skills, in the"
         " torso-path space (x and height every 50th step, metres), ± its 95% interval over"
         " repeats. behaviour: the labelled dataset behaviour whose mean forward velocity is"
         " nearest the skill's episodes' (evaluation labels; training never reads them).",
@@ -147,8 +150,9 @@ def main() -> None:
             f"Dataset: {int(manifest['metrics']['episodes'])} episodes, median return"
             f" {median:.0f} (normalised {score_median}).",
             "",
-            "| run | skill | return | normalised score | distance (m) | behaviour |",
-            "|---|---|---|---|---|---|",
+            "| run | skill | return | normalised score | distance (m) | on its back | fell |"
+            " behaviour |",
+            "|---|---|---|---|---|---|---|---|",
         ]
         for ref in refs:
             lines += skill_rows(ref.removeprefix(f"skills/{d}-"), outs[ref])

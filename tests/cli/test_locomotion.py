@@ -72,6 +72,7 @@ def test_reward_guided_skills_evaluate_with_scores_figure_and_clips(
     for p in out["per_skill"]:
         assert {"return", "return_se", "normalized_score", "normalized_score_se"} <= set(p)
         assert p["episode_length"] == 12.0
+        assert 0.0 <= p["upside_down"] <= 1.0 and 0.0 <= p["fell"] <= 1.0
     assert "rollout_diversity" in out["metrics"] and "success_rate" not in out["metrics"]
     assert "torso" in out["notes"]["rollout_feature_space"]
     folder = Path(out["figure"]).parent

@@ -354,6 +354,7 @@ def _locomotion(
 
     for info, r in zip(per_skill, results, strict=True):
         score = normalized_score(env_id, r.returns)
+        last = r.observations[np.arange(len(r.lengths)), r.lengths]  # obs[1]: torso angle
         info.pop("final_coverage", None)
         info.pop("success", None)
         info.update(
@@ -363,6 +364,9 @@ def _locomotion(
                 "normalized_score": round(float(score.mean()), 2),
                 "normalized_score_se": round(se(score), 2),
                 "episode_length": round(float(r.lengths.mean()), 1),
+                # breakdowns: ended by the env (a fall), or on its back (a flipped cheetah)
+                "fell": round(float(np.mean(r.lengths < r.observations.shape[1] - 1)), 3),
+                "upside_down": round(float(np.mean(np.abs(last[:, 1]) > np.pi / 2)), 3),
             }
         )
     returns = np.concatenate([r.returns for r in results])
