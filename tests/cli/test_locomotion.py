@@ -128,3 +128,10 @@ def test_planner_reward_guidance_needs_a_rewarded_guide(
         *sets("method=diffuser", "guide=skills/halfcheetah-mix", "planner.reward_weight=1.0"),
     )
     assert planner.code == 2 and "has no reward model" in planner.stderr
+
+
+def test_generated_data_records_the_env_it_was_made_in(didi: Didi, store: Path) -> None:
+    data = didi("fetch-data", "halfcheetah-mix", "--json", *TINY_DATA, *sets("env=HalfCheetah-v5"))
+    assert data.code == 0, data.stderr
+    artifact = Store(store).resolve(data.json()["artifact"])
+    assert artifact.manifest.info["env"] == "HalfCheetah-v5"

@@ -211,7 +211,8 @@ def _generate(
         labels,
         config,
         [],
-        {"description": entry.description, "env": entry.env},
+        # a generator that takes an env (locomotion-mix: --set env=HalfCheetah-v5) made it there
+        {"description": entry.description, "env": getattr(conf, "env", None) or entry.env},
         log,
     )
 
