@@ -148,6 +148,8 @@ def test_diffuser_plans_toward_a_didi_artifacts_skills(didi: Didi, store: Path, 
     assert ev.code == 0, ev.stderr
     out = ev.json()
     assert out["metrics"]["skills"] == 3 and "success_rate" not in out["metrics"]
+    again = didi("evaluate", ref, "--samples", "3", "--episodes", "1", "--json").json()
+    assert again["metrics"] == out["metrics"]  # the planner's noise is seeded
     assert "planner_episodes" in out["notes"]["rollouts"]
 
 

@@ -122,6 +122,9 @@ def evaluate(
     dataset = view.artifact
     ep, h, k = view.episodes, skills.horizon, skills.num_skills
     rng = np.random.default_rng(config.seed)
+    import torch
+
+    torch.manual_seed(config.seed)  # a planner samples noise: the same seed, the same plans
     start_rows, start_source = pick_starts(view, h, config.starts, config.samples, rng)
     starts = ep.observations[start_rows]
     m = len(start_rows)
