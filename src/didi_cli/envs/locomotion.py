@@ -29,12 +29,6 @@ D4RL_REFERENCE: dict[str, tuple[float, float]] = {
     "hopper": (-20.272305, 3234.3),
     "walker2d": (1.629008, 4592.3),
 }
-# name -> Gymnasium id of the default version
-LOCOMOTION_IDS: dict[str, str] = {
-    "halfcheetah": "HalfCheetah-v4",
-    "hopper": "Hopper-v4",
-    "walker2d": "Walker2d-v4",
-}
 INSTALL_HINT = 'install the MuJoCo extra: pip install "didi-cli[mujoco]"'
 
 
