@@ -129,7 +129,8 @@ def main() -> None:
         " travelled; on its back: the share of episodes that end with the torso upside down (a"
         " flipped cheetah stops moving); fell: the share the env ended early. Diversity: mean"
         " distance between two episodes of any skills, in the"
-        " torso-path space (x and height every 50th step, metres), ± its 95% interval over"
+        " torso-path space (x and height at 21 points over the shortest episode: every 50th"
+        " step of 1000-step episodes; metres), ± its 95% interval over"
         " repeats. behaviour: the labelled dataset behaviour whose mean forward velocity is"
         " nearest the skill's episodes' (evaluation labels; training never reads them).",
         "",
