@@ -40,6 +40,15 @@ class PlannerConfig(Config):
     reward_weight: float = Field(default=0.0, ge=0.0)
 
 
+def require_reward(config: PlannerConfig, has_reward: bool, guide: str) -> None:
+    """Reward guidance needs the guide's reward model."""
+    if config.reward_weight > 0 and not has_reward:
+        raise UsageError(
+            f"planner.reward_weight > 0, but {guide} has no reward model",
+            hint="guide with skills trained with --set reward_weight=W (W > 0)",
+        )
+
+
 class DiffuserPlanner(Behaviour):
     def __init__(
         self,
@@ -60,11 +69,8 @@ class DiffuserPlanner(Behaviour):
         self.config = config or PlannerConfig()
         self.reward = None
         if self.config.reward_weight > 0:
-            if reward is None:
-                raise UsageError(
-                    "planner.reward_weight > 0, but the guide has no reward model",
-                    hint="guide with skills trained with --set reward_weight=W (W > 0)",
-                )
+            require_reward(self.config, reward is not None, "the guide")
+            assert reward is not None
             self.reward = reward.to(self.device).eval().requires_grad_(False)
 
     @classmethod

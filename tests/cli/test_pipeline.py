@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from pathlib import Path
 
@@ -259,7 +260,7 @@ def test_reward_term_trains_a_reward_model(didi: Didi, store: Path, prior: str) 
     metrics = result.json()["metrics"]
     assert "objective/reward" in metrics and "val/reward" in metrics
     # fitted before training: a number that says how well R(tau) predicts held-out rewards
-    assert metrics["reward_model/heldout_r2"] <= 1.0
+    assert math.isfinite(metrics["reward_model/heldout_r2"])
     assert "reward.pt" in Store(store).resolve("skills/rewarded").manifest.files
 
 

@@ -103,3 +103,31 @@ def test_early_fraction_is_the_share_of_states_from_the_first_steps() -> None:
     assert abs(early.mean() - (0.25 + 0.75 * 0.1)) < 0.02  # the added copies, plus their own
     initial = _start_states(view, ids, "initial")  # type: ignore[arg-type]
     np.testing.assert_array_equal(initial[:, 0], [0, 1000])
+
+
+def test_reward_fit_learns_a_learnable_reward_and_freezes_it() -> None:
+    from didi_cli.train.didi import fit_reward
+
+    torch.manual_seed(0)
+    segments = torch.randn(2000, H, OBS + ACT)
+    targets = segments[:, :, OBS:].mean(dim=(1, 2))  # the mean action: R can read it
+
+    class Batches:
+        def __len__(self) -> int:
+            return len(segments)
+
+        def take(self, idx: torch.Tensor) -> torch.Tensor:
+            return segments[idx]
+
+    reward = RewardModel(H, OBS, ACT, 64)
+    config = SkillConfig(reward_weight=1.0, reward_fit_steps=300)
+    fit = fit_reward(reward, Batches(), targets, config)  # type: ignore[arg-type]
+    assert fit["reward_model/heldout_r2"] > 0.9
+    assert not any(p.requires_grad for p in reward.parameters())
+    untrained = fit_reward(
+        RewardModel(H, OBS, ACT, 64),
+        Batches(),
+        targets,
+        config.model_copy(update={"reward_fit_steps": 0}),
+    )  # type: ignore[arg-type]
+    assert untrained["reward_model/heldout_r2"] < 0.5  # the measure can say "bad fit"

@@ -53,10 +53,9 @@ def summarize(
             "actions": _per_dim(episodes.actions),
         }
     }
-    scored = locomotion_name(env_id) is not None
-    if scored:
-        assert env_id is not None
-        score = normalized_score(env_id, returns)
+    env = env_id if locomotion_name(env_id) is not None else None
+    if env is not None:
+        score = normalized_score(env, returns)
         metrics["normalized_score_mean"] = round(float(score.mean()), 4)
         metrics["normalized_score_median"] = round(float(np.median(score)), 4)
     if labels is not None:
@@ -81,10 +80,8 @@ def summarize(
                 "return_min": round(float(mine.min()), 3),
                 "return_max": round(float(mine.max()), 3),
             }
-            if scored:
-                assert env_id is not None
-                score = normalized_score(env_id, mine)
-                row["normalized_score_mean"] = round(float(score.mean()), 3)
+            if env is not None:
+                row["normalized_score_mean"] = round(float(normalized_score(env, mine).mean()), 3)
             per_mode[name] = row
         info["eval_labels"]["episodes_per_mode"] = per_mode
     return metrics, info

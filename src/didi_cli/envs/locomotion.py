@@ -137,12 +137,16 @@ _VELOCITY: dict[str, tuple[int, float]] = {
 TORSO_PATH = "torso (x, z) in metres every {every}th step; x integrated from its velocity"
 
 
-def forward_velocity_index(env_id: str) -> int:
-    """Where the torso's forward velocity sits in ``env_id``'s observation."""
+def _velocity(env_id: str) -> tuple[int, float]:
     name = locomotion_name(env_id)
     if name is None:
         raise UsageError(f"{env_id} is not a locomotion env", hint="use a MuJoCo walker's id")
-    return _VELOCITY[name][0]
+    return _VELOCITY[name]
+
+
+def forward_velocity_index(env_id: str) -> int:
+    """Where the torso's forward velocity sits in ``env_id``'s observation."""
+    return _velocity(env_id)[0]
 
 
 def torso_path(
@@ -150,8 +154,7 @@ def torso_path(
 ) -> npt.NDArray[np.float64]:
     """(N, T+1, 2): the torso's x (from its velocity, 0 at the start) and height z per step;
     after an episode ends (``lengths``) the torso stays where it was."""
-    index = forward_velocity_index(env_id)
-    dt = _VELOCITY[str(locomotion_name(env_id))][1]
+    index, dt = _velocity(env_id)
     obs = np.asarray(observations, dtype=np.float64)
     steps = np.arange(obs.shape[1] - 1)
     moving = steps[None, :] < np.asarray(lengths)[:, None]

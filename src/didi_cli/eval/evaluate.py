@@ -286,7 +286,7 @@ def _rollouts(
 ) -> list[Rollouts]:
     assert view.env_id is not None
     results = []
-    for i, info in enumerate(per_skill):
+    for i in range(len(per_skill)):
         r = rollout(
             skills,
             i,
@@ -297,6 +297,12 @@ def _rollouts(
             replan_every=config.replan_every,
         )
         results.append(r)
+    if locomotion_name(view.env_id) is not None:
+        _locomotion(view.env_id, results, config, out, per_skill, notes)
+        if labels is not None:
+            _behaviour_of_rollouts(view, labels, results, per_skill)
+        return results
+    for info, r in zip(per_skill, results, strict=True):
         info.update(
             {
                 "success": round(float(r.success.mean()), 4),
@@ -306,11 +312,6 @@ def _rollouts(
                 ),
             }
         )
-    if locomotion_name(view.env_id) is not None:
-        _locomotion(view.env_id, results, config, out, per_skill, notes)
-        if labels is not None:
-            _behaviour_of_rollouts(view, labels, results, per_skill)
-        return results
     out["success_rate"] = round(float(np.mean([r.success.mean() for r in results])), 6)
     out["return_mean"] = round(float(np.mean([r.returns.mean() for r in results])), 6)
     cov = [float(f["coverage"]) for r in results for f in r.final_info if "coverage" in f]
@@ -358,8 +359,6 @@ def _locomotion(
     for info, r in zip(per_skill, results, strict=True):
         score = normalized_score(env_id, r.returns)
         last = r.observations[np.arange(len(r.lengths)), r.lengths]  # obs[1]: torso angle
-        info.pop("final_coverage", None)
-        info.pop("success", None)
         info.update(
             {
                 "return": round(float(r.returns.mean()), 2),

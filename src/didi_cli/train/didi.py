@@ -38,7 +38,7 @@ from didi_cli.errors import UsageError
 from didi_cli.models.diffusion import DiffusionPrior
 from didi_cli.models.skills import Discriminator, RewardModel, SkillPolicy
 from didi_cli.models.vae import TrajectoryVAE
-from didi_cli.planner import PlannerConfig
+from didi_cli.planner import PlannerConfig, require_reward
 from didi_cli.store import Artifact, Store
 from didi_cli.train.baselines import ImitationObjective, assign, segment_clusters
 from didi_cli.train.loop import (
@@ -147,7 +147,6 @@ class DIDIObjective:
             reward,
             config,
         )
-        self.reward_batches = reward_batches
         self.bank: torch.Tensor | None = None
         self.val_bank: torch.Tensor | None = None
         if isinstance(prior, DiffusionPrior) and config.prior_target == "nearest-sample":
@@ -497,11 +496,7 @@ def _publish_planner(
         "guide": guide.ref,
         "skill_encoding": "one-hot",
     }
-    if config.planner.reward_weight > 0 and not guide.has_file(REWARD_FILE):
-        raise UsageError(
-            f"planner.reward_weight > 0, but {guide.ref} has no reward model",
-            hint="guide with skills trained with --set reward_weight=W (W > 0)",
-        )
+    require_reward(config.planner, guide.has_file(REWARD_FILE), guide.ref)
     with store.draft("skills", name) as draft:
         shutil.copy(guide.file(DISCRIMINATOR_FILE), draft.dir / DISCRIMINATOR_FILE)
         if guide.has_file(REWARD_FILE):
