@@ -53,9 +53,13 @@ def skill_args(dataset: str, method: str, seed: int, a: argparse.Namespace) -> t
     args = ["train-skills", "--prior", f"prior/{dataset}", "--name", name, "--seed", str(seed)]
     args += ["--steps", str(a.skill_steps), "--set", f"method={method}"]
     args += ["--set", f"reward_weight={a.reward_weight}"]
+    # the settings results/locomotion.md was measured with; the Push defaults chosen since
+    # (results/tuning.md, fourth round) are not yet measured on locomotion
+    args += ["--set", "prior_weight=50", "--set", "bank_samples=8"]
     if method == "didi":
         args += ["--skills", str(a.skills), "--set", "disc_actions=true"]
         args += ["--set", f"early_fraction={a.early_fraction}"]
+        args += ["--set", "disc_feature=displacement", "--set", "disc_target=0"]
     elif method == "diffuser":  # DIDI's prior, guided by its discriminator and reward model
         guide = skill_name(dataset, "didi", seed)
         args = ["train-skills", "--prior", f"prior/{dataset}", "--name", name]

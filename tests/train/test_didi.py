@@ -64,6 +64,46 @@ def test_a_rewarded_target_trades_nearness_for_reward() -> None:
     torch.testing.assert_close(target, bank[:, 0])
 
 
+def test_a_claimed_target_trades_nearness_for_the_skills_claim() -> None:
+    obj = objective(prior_target="nearest-sample", bank_states=4, bank_samples=3, disc_target=1.0)
+    assert obj.bank is not None
+    bank = obj.bank
+    segment = bank[:, 0] + 0.01 * torch.randn(4, H, OBS + ACT)  # nearest: sample 0
+    z = torch.tensor([1, 1, 2, 0])
+    far = ((bank - segment[:, None]) ** 2).mean(dim=(2, 3))
+
+    class Claims(torch.nn.Module):  # sample 2 belongs to skill 1, everything else is even
+        def forward(self, flat: torch.Tensor, noise: float = 0.0) -> torch.Tensor:
+            logits = torch.zeros(flat.shape[0], 3)
+            which = (flat[:, None] - bank.flatten(0, 1)[None]).abs().sum(dim=(2, 3)).argmin(1)
+            logits[which % 3 == 2, 1] = float(far.max()) * 10 + 10
+            return logits
+
+    obj.disc = Claims()
+    target, _ = obj.prior_target(segment, obj.starts, bank, None, z)
+    torch.testing.assert_close(target[:2], bank[:2, 2])  # skill 1 takes its far sample
+    torch.testing.assert_close(target[2:], bank[2:, 0])  # the others keep the nearest
+    plain, _ = obj.prior_target(segment, obj.starts, bank)  # no z: nearness alone
+    torch.testing.assert_close(plain, bank[:, 0])
+
+
+def test_discriminator_features_read_what_they_say() -> None:
+    from didi_cli.models.skills import segment_features
+
+    segment = torch.randn(2, H, OBS + ACT)
+    shifted = segment.clone()
+    shifted[:, :, :OBS] += 3.0  # the same motion from elsewhere
+    disp = segment_features(segment, OBS, "displacement")
+    torch.testing.assert_close(disp, segment_features(shifted, OBS, "displacement"))
+    final = segment_features(segment, OBS, "final")
+    torch.testing.assert_close(final, segment[:, -1, :OBS])
+    assert not torch.allclose(final, segment_features(shifted, OBS, "final"))
+    assert segment_features(segment, OBS, "absolute").shape == (2, (H - 1) * OBS)
+    for kind in ("displacement", "absolute", "final"):
+        disc = Discriminator(OBS, H, 3, 16, feature=kind)  # type: ignore[arg-type]
+        assert disc(segment).shape == (2, 3)
+
+
 def test_reward_model_reads_the_first_state_and_the_actions_only() -> None:
     reward = RewardModel(H, OBS, ACT, 16)
     segment = torch.randn(2, H, OBS + ACT)

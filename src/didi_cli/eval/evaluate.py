@@ -32,7 +32,7 @@ METRICS = ("diversity", "multimodality", "discriminability", "in_distribution", 
 
 
 class EvalConfig(Config):
-    samples: int = Field(default=32, gt=1)
+    samples: int = Field(default=64, gt=1)
     starts: Literal["initial", "any"] = "initial"
     stride: int = Field(default=4, gt=0)
     episodes: int = Field(default=4, ge=0)
@@ -159,7 +159,13 @@ def evaluate(
             out,
         )
     if "discriminability" in want and k > 1:
-        out["discriminability"] = round(M.heldout_accuracy(feats, skill_of, start_of), 6)
+        judged = M.skill_features(segments[..., : skills.obs_dim], obs_std, config.stride)
+        accuracy = M.heldout_accuracy(judged.reshape(k * m, -1), skill_of, start_of)
+        out["discriminability"] = round(accuracy, 6)
+        notes["discriminability"] = (
+            "a fresh 5-NN fitted on the segments of half the start states, scored on the"
+            f" rest; it reads {M.SKILL_FEATURE_SPACE.format(stride=config.stride)}"
+        )
     if "in_distribution" in want:
         out["roughness"] = round(M.roughness(segments[..., : skills.obs_dim], obs_std), 6)
         out["data_roughness"] = round(M.roughness(real[..., : skills.obs_dim], obs_std), 6)

@@ -39,6 +39,27 @@ def segment_features(
     return (seg[..., ::stride, :] / scale).reshape(*seg.shape[:-2], -1)
 
 
+SKILL_FEATURE_SPACE = (
+    "the states every {stride}th step, both as displacement from the segment start and as"
+    " they are, in dataset std units"
+)
+
+
+def skill_features(
+    observations: npt.NDArray[np.floating], std: npt.NDArray[np.floating], stride: int = 4
+) -> F:
+    """(..., H, obs_dim) raw -> (..., F): what a fresh skill classifier reads.
+
+    Both how the states move from the first and where they are: a skill may be a motion
+    (the same displacement from anywhere) or a place (the same region, reached from each
+    start by a different path); a k-NN on displacements alone recognises only the first
+    kind, on the states alone only the second.
+    """
+    obs = np.asarray(observations, dtype=np.float64)
+    place = segment_features(obs, std, stride)
+    return np.concatenate([displacement_features(obs, std, stride), place], axis=-1)
+
+
 def roughness(observations: npt.NDArray[np.floating], std: npt.NDArray[np.floating]) -> float:
     """Mean absolute second difference of the states over time, in std units: how jagged
     a trajectory is (0 for a straight line at constant speed)."""

@@ -2,9 +2,9 @@
 
 Each stretch of the schedule is judged against the skill's stand-alone behaviour: every
 skill first runs alone, closed loop, from reference start states; windows of its executed
-states (in the evaluation's displacement features) train a fresh k-NN classifier, which
-then names the skill each stretch of the stitched episode looks like. A stretch matches
-when the majority of its windows are classified as the scheduled skill.
+states (in the features of the evaluation's skill classifier) train a fresh k-NN
+classifier, which then names the skill each stretch of the stitched episode looks like. A
+stretch matches when the majority of its windows are classified as the scheduled skill.
 
 Breakdowns: an episode that terminates without success (a fall, for locomotion), states
 that stop being finite, or the agent stuck: over ``stuck_steps`` steps the state moves
@@ -134,7 +134,7 @@ def stitch(store: Store, artifact: Artifact, text: str, config: StitchConfig) ->
         "starts": f"{config.starts} states, {source}",
         "classifier": (
             f"5-NN on {window}-step windows of stand-alone closed-loop rollouts "
-            f"({config.reference_episodes} per skill), features: {M.FEATURE_SPACE}"
+            f"({config.reference_episodes} per skill), features: {M.SKILL_FEATURE_SPACE}"
         ).format(stride=config.stride),
         "switch_jump": "|a_t - a_(t-1)| at a switch over the median step-to-step change",
         "env": env_id,
@@ -175,7 +175,7 @@ class _Reference:
             for e in range(len(r.lengths)):
                 obs = r.observations[e, : r.lengths[e] + 1]
                 for w in _windows(obs, 0, len(obs), window, config.stride):
-                    feats.append(M.displacement_features(w, std, config.stride))
+                    feats.append(M.skill_features(w, std, config.stride))
                     labels.append(k)
                     groups.append(e)
                 moves += list(_movement(obs, std, config.stuck_steps))
@@ -193,7 +193,7 @@ class _Reference:
         return cls((x - mean) / scale, y, mean, scale, std64, window, accuracy, movement)
 
     def classify(self, windows: list[npt.NDArray[np.floating]], stride: int) -> np.ndarray:
-        q = np.stack([M.displacement_features(w, self.std, stride) for w in windows])
+        q = np.stack([M.skill_features(w, self.std, stride) for w in windows])
         return M.knn_predict(self.features, self.labels, (q - self.mean) / self.scale)
 
 

@@ -11,6 +11,8 @@ precision an absolute output does not reach (it showed as a jump at row 1).
 
 from __future__ import annotations
 
+from typing import Literal
+
 import torch
 from torch import nn
 
@@ -80,8 +82,31 @@ def displacement_features(segment: torch.Tensor, obs_dim: int) -> torch.Tensor:
     return (obs[:, 1:] - obs[:, :1]).flatten(1)
 
 
+DiscFeature = Literal["displacement", "absolute", "final"]
+
+
+def segment_features(segment: torch.Tensor, obs_dim: int, kind: DiscFeature) -> torch.Tensor:
+    """(B, H, D) normalised -> (B, F): what the discriminator reads of a segment's states.
+
+    displacement: each later state minus the first; absolute: the later states
+    themselves; final: the last state alone (where the skill leads, DIAYN-style).
+    """
+    if kind == "displacement":
+        return displacement_features(segment, obs_dim)
+    if kind == "absolute":
+        return segment[:, 1:, :obs_dim].flatten(1)
+    return segment[:, -1, :obs_dim]
+
+
 class Discriminator(nn.Module):
-    """q(z | tau): K logits from the displacement of a segment's states from its first.
+    """q(z | tau): K logits from a feature of a segment's states (``segment_features``).
+
+    ``feature="displacement"`` reads where the states go relative to the first: the same
+    motion from any state is the same skill. ``"final"`` reads where the segment ends: a
+    skill is a region the policy leads to from wherever it starts, so the same region
+    reached clockwise from one side and anticlockwise from the other is one skill (on
+    push-t-mix, k-means on the agent's end position of the data's first windows is 97%
+    pure in the scripted strategies, on the displacement 45%).
 
     With ``with_start`` the first state is an input too (never noised): the same
     displacement can mean different behaviours from different states (walking clockwise
@@ -101,14 +126,17 @@ class Discriminator(nn.Module):
         *,
         act_dim: int = 0,
         with_actions: bool = False,
+        feature: DiscFeature = "displacement",
     ) -> None:
         super().__init__()
         self.obs_dim, self.with_start, self.with_actions = obs_dim, with_start, with_actions
-        width = (horizon - 1 + int(with_start)) * obs_dim + int(with_actions) * horizon * act_dim
+        self.feature = feature
+        rows = 1 if feature == "final" else horizon - 1
+        width = (rows + int(with_start)) * obs_dim + int(with_actions) * horizon * act_dim
         self.net = mlp(width, hidden, num_skills)
 
     def forward(self, segment: torch.Tensor, noise: float = 0.0) -> torch.Tensor:
-        features = displacement_features(segment, self.obs_dim)
+        features = segment_features(segment, self.obs_dim, self.feature)
         if self.with_actions:
             features = torch.cat([features, segment[:, :, self.obs_dim :].flatten(1)], dim=-1)
         if noise > 0:

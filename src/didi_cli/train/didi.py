@@ -14,7 +14,11 @@ x0-predicting prior the one-step SNR-weighted form is the paper's epsilon loss.
 ``bank_samples`` segments sampled from the prior at the same start state (a bank drawn
 once, before training, for ``bank_states`` start states). Local denoising only keeps a
 segment near the data; the nearest whole sample also pulls each skill onto one of the
-prior's modes rather than between them.
+prior's modes rather than between them. Which sample is "nearest" also weighs what the
+discriminator says (``disc_target``): the skill is pulled to a sample that is near and
+that q(z | sample) gives to z, so the diversity term chooses among the prior's own plans
+instead of only pushing the policy's segment, which on its own leaves the data before
+the skills part along the data's behaviours.
 
 The VAE-DI baselines are this objective with a trajectory VAE as the prior: the target is
 decoder(encoder(tau)) for ``vae-di`` and decoder(v), v ~ N(0, I), for ``vae-di-fixed``.
@@ -36,7 +40,7 @@ from didi_cli.config import Config
 from didi_cli.data.windows import make_segments
 from didi_cli.errors import UsageError
 from didi_cli.models.diffusion import DiffusionPrior
-from didi_cli.models.skills import Discriminator, RewardModel, SkillPolicy
+from didi_cli.models.skills import DiscFeature, Discriminator, RewardModel, SkillPolicy
 from didi_cli.models.vae import TrajectoryVAE
 from didi_cli.planner import PlannerConfig, require_reward
 from didi_cli.store import Artifact, Store
@@ -67,12 +71,14 @@ REWARD_FILE = "reward.pt"
 class SkillConfig(Config):
     """Hyperparameters of ``didi train-skills`` (``--set`` keys).
 
-    Defaults are the best of the runs in results/tuning.md (push-t-mix, K = 4): the
-    nearest-sample target keeps segments nearer the data than local denoising (in-
-    distribution ratio 1.31 against 1.51) and more discriminable (0.98 against 0.88);
-    disc_noise 0.45 makes skills differ by more than a trace: held-out discriminability
-    0.95-0.98 over seeds 0-2, where 0.3 gave 0.81-0.97 (1.0 lets the skills collapse onto
-    one sample, 0.6 drifts further from the data).
+    Defaults are the best of the runs in results/tuning.md (push-t-mix, K = 4). The
+    target is the bank sample (16 prior samples at the same start state) that is near the
+    policy's segment and claimed by the skill's discriminator (disc_target); the
+    discriminator reads the later states as they are (disc_feature "absolute"), so a skill
+    is where it leads. Over seeds 0-2: every scripted strategy followed by some skill
+    (purity 0.82-0.91), held-out discriminability 0.95-0.96, in-distribution ratio
+    1.29-1.38; the earlier defaults (displacement features, nearest sample alone,
+    prior_weight 50, 8 samples) followed none of them (purity 0.34-0.45).
     """
 
     method: Literal["didi", "kmeans-di", "vae-di", "vae-di-fixed", "diffuser", "single"] = "didi"
@@ -81,7 +87,7 @@ class SkillConfig(Config):
     dim_mults: tuple[int, ...] = (1, 2, 4)
     policy_residual: bool = False  # later states as offsets from the given one
     diversity_weight: float = Field(default=1.0, ge=0.0)
-    prior_weight: float = Field(default=50.0, ge=0.0)
+    prior_weight: float = Field(default=150.0, ge=0.0)
     reward_weight: float = Field(default=0.0, ge=0.0)  # the reward term, R(tau) per step
     reward_fit_steps: int = Field(default=2000, ge=0)  # R(tau) is fitted before training
     # how the reward acts: "target": it picks, among the prior's samples at a state, the one
@@ -91,7 +97,7 @@ class SkillConfig(Config):
     prior_target: Literal["ddim", "one-step", "nearest-sample"] = "nearest-sample"
     target_steps: int = Field(default=2, ge=1)
     bank_states: int = Field(default=2048, gt=0)
-    bank_samples: int = Field(default=8, gt=1)
+    bank_samples: int = Field(default=16, gt=1)
     bank_steps: int = Field(default=10, gt=0)
     noise_low: float = Field(default=0.05, ge=0.0, le=1.0)
     noise_high: float = Field(default=0.3, ge=0.0, le=1.0)
@@ -101,6 +107,12 @@ class SkillConfig(Config):
     disc_hidden: int = Field(default=256, gt=0)
     disc_start: bool = False  # the discriminator also sees the segment's first state
     disc_actions: bool = False  # the discriminator also sees the segment's actions
+    disc_feature: DiscFeature = "absolute"  # what of the states it reads (models/skills.py)
+    # nearest-sample target: the bank sample a skill is pulled to minimises mean squared
+    # distance - diversity_weight * disc_target * log q(z | sample): the skill picks the
+    # prior's samples its discriminator claims, so diversity acts through a choice among
+    # in-data plans as well as through its gradient
+    disc_target: float = Field(default=0.1, ge=0.0)
     starts: Literal["any", "initial"] = "any"
     # with starts=any: copies of the states in episodes' first `horizon` steps are added to
     # make up this share of the training states (there, behaviours that share a start still
@@ -207,6 +219,7 @@ class DIDIObjective:
         state: torch.Tensor,
         bank: torch.Tensor | None = None,
         bank_reward: torch.Tensor | None = None,
+        z: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """(detached target segment, per-sample weight) for the prior regulariser.
 
@@ -227,6 +240,14 @@ class DIDIObjective:
             dist = ((bank - segment.detach()[:, None]) ** 2).mean(dim=(2, 3))
             if bank_reward is not None and c.reward_via == "target":
                 dist = dist - c.reward_weight * bank_reward  # near, and rewarding
+            claim_weight = c.disc_target * c.diversity_weight
+            if claim_weight > 0 and z is not None:
+                with torch.no_grad():
+                    logq = F.log_softmax(self.disc(bank.flatten(0, 1)), dim=-1)
+                claim = logq.reshape(b, bank.shape[1], -1).gather(
+                    2, z[:, None, None].expand(b, bank.shape[1], 1)
+                )
+                dist = dist - claim_weight * claim[..., 0]  # near, and this skill's
             nearest = bank[torch.arange(b, device=bank.device), dist.argmin(dim=1)]
             return nearest, torch.ones(b, device=segment.device)
         low = int(c.noise_low * (big_n - 1))
@@ -261,7 +282,7 @@ class DIDIObjective:
         c = self.config
         onehot = F.one_hot(z, c.skills).float()
         segment = self.policy(state, onehot)
-        target, weight = self.prior_target(segment, state, bank, bank_reward)
+        target, weight = self.prior_target(segment, state, bank, bank_reward, z)
         # row 0 state is the given state in both; its action is the one executed
         err = ((segment - target) ** 2).mean(dim=(1, 2))
         prior_loss = (weight * err).mean()
@@ -488,7 +509,7 @@ def _publish_planner(
             hint=f"pass --prior {gc['prior']}",
         )
     keep = ["skills", "obs_dim", "act_dim", "horizon", "dataset"]
-    keep += ["disc_hidden", "disc_start", "disc_actions", "reward_weight"]
+    keep += ["disc_hidden", "disc_start", "disc_actions", "disc_feature", "reward_weight"]
     run_config = {
         **config.model_dump(mode="json"),
         **{key: gc[key] for key in keep if key in gc},
@@ -529,6 +550,7 @@ def _didi_objective(
         with_start=config.disc_start,
         act_dim=act_dim,
         with_actions=config.disc_actions,
+        feature=config.disc_feature,
     ).to(dev)
     reward = (
         RewardModel(horizon, obs_dim, act_dim, config.disc_hidden).to(dev)
@@ -601,6 +623,7 @@ def load_discriminator(artifact: Artifact) -> Discriminator:
         with_start=bool(c.get("disc_start", False)),
         act_dim=int(c["act_dim"]),
         with_actions=bool(c.get("disc_actions", False)),
+        feature=c.get("disc_feature", "displacement"),
     )
     disc.load_state_dict(load_weights(artifact.file(DISCRIMINATOR_FILE)))
     return disc.eval()
