@@ -1,0 +1,59 @@
+"""The evaluation's metrics on synthetic behaviour whose answer is known."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from didi_cli.eval import metrics as M
+
+H, K, STARTS = 16, 4, 60
+
+
+def _skills(kind: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(K * STARTS, H, 2) paths from random 2-D starts: a motion skill moves by its own
+    vector wherever it starts; a place skill walks to its own corner of the square."""
+    rng = np.random.default_rng(0)
+    starts = rng.uniform(-2, 2, (STARTS, 2))
+    angles = np.arange(K) * np.pi / 2
+    targets = np.stack([np.cos(angles), np.sin(angles)], axis=1)
+    t = np.linspace(0, 1, H)[:, None]
+    paths = []
+    for k in range(K):
+        end = starts + targets[k] if kind == "motion" else np.broadcast_to(targets[k], starts.shape)
+        paths.append(starts[:, None] + t[None] * (end - starts)[:, None])
+    paths_arr = np.concatenate(paths) + 0.01 * rng.standard_normal((K * STARTS, H, 2))
+    return paths_arr, np.repeat(np.arange(K), STARTS), np.tile(np.arange(STARTS), K)
+
+
+def test_the_skill_classifier_recognises_motions_and_places() -> None:
+    std = np.ones(2)
+    for kind in ("motion", "place"):
+        paths, skill, start = _skills(kind)
+        both = M.heldout_accuracy(M.skill_features(paths, std), skill, start)
+        assert both > 0.9, kind
+    # each half alone misses one kind: displacements what a place skill has in common
+    # from different starts, the states alone what a motion skill has in common
+    paths, skill, start = _skills("place")
+    assert M.heldout_accuracy(M.displacement_features(paths, std), skill, start) < 0.7
+    paths, skill, start = _skills("motion")
+    assert M.heldout_accuracy(M.segment_features(paths, std), skill, start) < 0.85
+
+
+def test_displacement_features_ignore_where_a_motion_starts() -> None:
+    paths, _, _ = _skills("motion")
+    std = np.array([0.5, 2.0])
+    moved = paths + np.array([3.0, -1.0])
+    np.testing.assert_allclose(
+        M.displacement_features(paths, std), M.displacement_features(moved, std)
+    )
+    assert not np.allclose(M.skill_features(paths, std), M.skill_features(moved, std))
+
+
+def test_diversity_is_zero_for_one_behaviour_and_grows_with_spread() -> None:
+    rng = np.random.default_rng(1)
+    same = np.ones((50, 6))
+    assert M.diversity(same, rng) == 0.0
+    spread = rng.standard_normal((50, 6))
+    assert M.diversity(2 * spread, rng) > 1.5 * M.diversity(spread, rng)
+    per_start = np.repeat(spread[None], K, axis=0)  # every skill does the same at a start
+    assert M.skill_diversity(per_start, rng) == 0.0
