@@ -35,6 +35,9 @@ from typing import Any
 
 from runner import ROOT, Job, Runner, commit, gpu
 
+from didi_cli.eval.evaluate import EvalConfig
+from didi_cli.eval.metrics import SKILL_FEATURE_SPACE
+
 DATASETS = ("push-t-mix", "push-f-mix", "push-7-mix", "pusht-human")
 PUSHT_HUMAN = ROOT.parent / "shared" / "datasets" / "pusht_cchi_v7_replay.zarr"
 METHODS = ("didi", "kmeans-di", "vae-di", "vae-di-fixed", "diffuser", "single")
@@ -44,6 +47,7 @@ COLUMNS = (
     ("multimodality", "multimodality"),
     ("discriminability", "discriminability"),
     ("in_distribution_ratio", "in-distribution ratio"),
+    ("mode_coverage", "strategies covered"),
     ("success_rate", "rollout success"),
 )
 RATIO_LIMIT = 1.5  # a diverse method that left the data behind does not count
@@ -175,13 +179,17 @@ def write_report(
         f" stage; one prior per dataset, {args.prior_steps} steps), {args.skill_steps} steps"
         f" per skill run, the Diffuser planner with {args.plans} plans and 20 DDIM steps"
         " (18 guided)."
-        " Evaluated from 32 initial states of held-out episodes (`didi evaluate`'s defaults);"
-        " features: the displacement of each state from the first, every 4th step, in units"
-        " of the data's standard deviation. diversity: mean distance between random pairs of"
-        " generated segments (Action2Motion); skill diversity: between the K skills from"
-        " one state; discriminability: a classifier trained fresh on generated segments,"
-        " scored on held-out start states; in-distribution ratio: distance to the nearest"
-        " real segment, over the data's own (<= 1.5 counts as in the data).",
+        f" Evaluated from {EvalConfig().samples} initial states of held-out episodes (`didi"
+        " evaluate`'s defaults); features: the displacement of each state from the first,"
+        " every 4th step, in units of the data's standard deviation. diversity: mean"
+        " distance between random pairs of generated segments (Action2Motion); skill"
+        " diversity: between the K skills from one state; discriminability: a 5-NN trained"
+        " fresh on generated segments, scored on held-out start states, reading"
+        f" {SKILL_FEATURE_SPACE.format(stride=4)}; in-distribution ratio: distance to the"
+        " nearest real segment, over the data's own (<= 1.5 counts as in the data);"
+        " strategies covered (labelled mixtures only, labels read in evaluation only): the"
+        " share of the scripted strategies some skill follows from at least half the start"
+        " states.",
         "",
     ]
     for dataset, result in comparisons.items():

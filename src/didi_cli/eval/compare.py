@@ -15,6 +15,7 @@ COMPARED = (
     "multimodality",
     "discriminability",
     "in_distribution_ratio",
+    "mode_coverage",  # only where the data has infos/mode labels (evaluation only)
     "success_rate",
 )
 
