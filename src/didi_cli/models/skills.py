@@ -102,11 +102,12 @@ class Discriminator(nn.Module):
     """q(z | tau): K logits from a feature of a segment's states (``segment_features``).
 
     ``feature="displacement"`` reads where the states go relative to the first: the same
-    motion from any state is the same skill. ``"final"`` reads where the segment ends: a
-    skill is a region the policy leads to from wherever it starts, so the same region
-    reached clockwise from one side and anticlockwise from the other is one skill (on
-    push-t-mix, k-means on the agent's end position of the data's first windows is 97%
-    pure in the scripted strategies, on the displacement 45%).
+    motion from any state is the same skill. ``"absolute"`` reads where the states are
+    (``"final"``: where the segment ends): a skill is a region the policy leads to from
+    wherever it starts, so the same region reached clockwise from one side and
+    anticlockwise from the other is one skill (on push-t-mix, k-means on the agent's end
+    position in the data's first windows is 97% pure in the scripted strategies, on the
+    displacement 45%).
 
     With ``with_start`` the first state is an input too (never noised): the same
     displacement can mean different behaviours from different states (walking clockwise
