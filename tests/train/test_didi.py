@@ -88,17 +88,17 @@ def test_a_claimed_target_trades_nearness_for_the_skills_claim() -> None:
 
 
 def test_discriminator_features_read_what_they_say() -> None:
-    from didi_cli.models.skills import segment_features
+    from didi_cli.models.skills import disc_features
 
     segment = torch.randn(2, H, OBS + ACT)
     shifted = segment.clone()
     shifted[:, :, :OBS] += 3.0  # the same motion from elsewhere
-    disp = segment_features(segment, OBS, "displacement")
-    torch.testing.assert_close(disp, segment_features(shifted, OBS, "displacement"))
-    final = segment_features(segment, OBS, "final")
+    disp = disc_features(segment, OBS, "displacement")
+    torch.testing.assert_close(disp, disc_features(shifted, OBS, "displacement"))
+    final = disc_features(segment, OBS, "final")
     torch.testing.assert_close(final, segment[:, -1, :OBS])
-    assert not torch.allclose(final, segment_features(shifted, OBS, "final"))
-    assert segment_features(segment, OBS, "absolute").shape == (2, (H - 1) * OBS)
+    assert not torch.allclose(final, disc_features(shifted, OBS, "final"))
+    assert disc_features(segment, OBS, "absolute").shape == (2, (H - 1) * OBS)
     for kind in ("displacement", "absolute", "final"):
         disc = Discriminator(OBS, H, 3, 16, feature=kind)  # type: ignore[arg-type]
         assert disc(segment).shape == (2, 3)

@@ -85,7 +85,7 @@ def displacement_features(segment: torch.Tensor, obs_dim: int) -> torch.Tensor:
 DiscFeature = Literal["displacement", "absolute", "final"]
 
 
-def segment_features(segment: torch.Tensor, obs_dim: int, kind: DiscFeature) -> torch.Tensor:
+def disc_features(segment: torch.Tensor, obs_dim: int, kind: DiscFeature) -> torch.Tensor:
     """(B, H, D) normalised -> (B, F): what the discriminator reads of a segment's states.
 
     displacement: each later state minus the first; absolute: the later states
@@ -99,7 +99,7 @@ def segment_features(segment: torch.Tensor, obs_dim: int, kind: DiscFeature) -> 
 
 
 class Discriminator(nn.Module):
-    """q(z | tau): K logits from a feature of a segment's states (``segment_features``).
+    """q(z | tau): K logits from a feature of a segment's states (``disc_features``).
 
     ``feature="displacement"`` reads where the states go relative to the first: the same
     motion from any state is the same skill. ``"absolute"`` reads where the states are
@@ -137,7 +137,7 @@ class Discriminator(nn.Module):
         self.net = mlp(width, hidden, num_skills)
 
     def forward(self, segment: torch.Tensor, noise: float = 0.0) -> torch.Tensor:
-        features = segment_features(segment, self.obs_dim, self.feature)
+        features = disc_features(segment, self.obs_dim, self.feature)
         if self.with_actions:
             features = torch.cat([features, segment[:, :, self.obs_dim :].flatten(1)], dim=-1)
         if noise > 0:

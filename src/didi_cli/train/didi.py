@@ -244,10 +244,8 @@ class DIDIObjective:
             if claim_weight > 0 and z is not None:
                 with torch.no_grad():
                     logq = F.log_softmax(self.disc(bank.flatten(0, 1)), dim=-1)
-                claim = logq.reshape(b, bank.shape[1], -1).gather(
-                    2, z[:, None, None].expand(b, bank.shape[1], 1)
-                )
-                dist = dist - claim_weight * claim[..., 0]  # near, and this skill's
+                claim = logq.reshape(*bank.shape[:2], -1)[torch.arange(b), :, z]  # (B, S)
+                dist = dist - claim_weight * claim  # near, and this skill's
             nearest = bank[torch.arange(b, device=bank.device), dist.argmin(dim=1)]
             return nearest, torch.ones(b, device=segment.device)
         low = int(c.noise_low * (big_n - 1))
