@@ -79,14 +79,18 @@ class Behaviour:
 
 
 class Skills(Behaviour):
-    """A trained skill library (a skills artifact): one policy forward pass per plan."""
+    """A trained skill library (a skills artifact): one policy forward pass per plan, and
+    (act_by = "inverse-dynamics", the default) a small MLP that reads the executed actions
+    off the plan's states."""
 
     def __init__(self, artifact: Artifact, device: str = "cpu") -> None:
-        from didi_cli.train.didi import load_policy
+        from didi_cli.train.didi import load_executor, load_policy
 
         self.artifact = artifact
         self.device = torch.device(device)
         self.policy = load_policy(artifact).to(self.device)
+        executor = load_executor(artifact)
+        self.executor = executor.to(self.device) if executor is not None else None
         c = artifact.manifest.config
         self.obs_dim, self.act_dim, self.horizon = (
             int(c["obs_dim"]),
@@ -105,6 +109,8 @@ class Skills(Behaviour):
         o = self.observations(obs)
         z = self.skill_vectors(skill, o.shape[0])
         segment = self.policy(self.policy.normalize_state(o), z)
+        if self.executor is not None:  # the actions that head for the plan's states
+            segment = self.executor.execute(segment)
         return self.policy.normalizer.unnormalize(segment).cpu().numpy()
 
 

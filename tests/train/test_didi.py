@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 
 from didi_cli.models.diffusion import DiffusionPrior, PriorConfig
@@ -171,3 +172,75 @@ def test_reward_fit_learns_a_learnable_reward_and_freezes_it() -> None:
         config.model_copy(update={"reward_fit_steps": 0}),
     )  # type: ignore[arg-type]
     assert untrained["reward_model/heldout_r2"] < 0.5  # the measure can say "bad fit"
+
+
+def _point_mass_view(episodes: int = 40, length: int = 30) -> object:
+    """Episodes of s_{t+1} = s_t + a_t with one action per episode (plus jitter)."""
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from didi_cli.data.episodes import from_episode_list
+
+    rng = np.random.default_rng(0)
+    obs, act = [], []
+    for _ in range(episodes):
+        a = rng.uniform(-1, 1, (length, 2)) * 0.05 + rng.uniform(-1, 1, 2)
+        obs.append(np.cumsum(np.vstack([rng.uniform(-5, 5, (1, 2)), a[:-1]]), axis=0))
+        act.append(a)
+    view = SimpleNamespace(
+        episodes=from_episode_list(obs, act, source="test"),
+        train_ids=np.arange(episodes - 8),
+        val_ids=np.arange(episodes - 8, episodes),
+    )
+    return view
+
+
+def test_inverse_dynamics_learns_the_action_that_reaches_a_later_state() -> None:
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from didi_cli.data.episodes import from_episode_list
+    from didi_cli.errors import UsageError
+    from didi_cli.models.normalizer import Normalizer
+    from didi_cli.models.skills import InverseDynamics
+    from didi_cli.train.didi import fit_inverse_dynamics
+
+    torch.manual_seed(0)
+    view = _point_mass_view()
+    rows = np.concatenate([view.episodes.observations, view.episodes.actions], axis=1)  # type: ignore[attr-defined]
+    norm = Normalizer.fit(rows)
+    config = SkillConfig(idm_steps=600)
+    idm = InverseDynamics(2, 2, lookahead=4)
+    fit = fit_inverse_dynamics(idm, view, norm, config)  # type: ignore[arg-type]
+    assert fit["inverse_dynamics/heldout_r2"] > 0.9
+    assert not any(p.requires_grad for p in idm.parameters())
+    untrained = fit_inverse_dynamics(
+        InverseDynamics(2, 2, lookahead=4), view, norm, SkillConfig(idm_steps=1)
+    )  # type: ignore[arg-type]
+    assert untrained["inverse_dynamics/heldout_r2"] < 0.5  # the measure can say "bad fit"
+    one_step = [np.zeros((1, 2))] * 3
+    short = SimpleNamespace(
+        episodes=from_episode_list(one_step, one_step, source="test"),
+        train_ids=np.arange(2),
+        val_ids=np.arange(2, 3),
+    )
+    with pytest.raises(UsageError, match="two steps"):
+        fit_inverse_dynamics(InverseDynamics(2, 2, lookahead=4), short, norm, config)  # type: ignore[arg-type]
+
+
+def test_executing_a_plan_follows_its_motion_from_the_given_state() -> None:
+    from didi_cli.models.skills import InverseDynamics
+
+    torch.manual_seed(0)
+    k = 3
+    idm = InverseDynamics(OBS, ACT, lookahead=k)
+    plan = torch.randn(4, H, OBS + ACT)
+    out = idm.execute(plan)
+    torch.testing.assert_close(out[:, :, :OBS], plan[:, :, :OBS])  # the states stay
+    state = plan[:, 0, :OBS]
+    later = state + plan[:, 1 + k, :OBS] - plan[:, 1, :OBS]  # the plan's motion, moved to s
+    torch.testing.assert_close(out[:, 0, OBS:], idm(state, later))
+    rows = H - 1 - k
+    torch.testing.assert_close(out[:, rows:, OBS:], plan[:, rows:, OBS:])  # nothing that far

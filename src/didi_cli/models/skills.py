@@ -166,3 +166,46 @@ class RewardModel(nn.Module):
         first = segment[:, 0, : self.obs_dim]
         actions = segment[:, :, self.obs_dim :].flatten(1)
         return self.net(torch.cat([first, actions], dim=-1)).squeeze(-1)
+
+
+class InverseDynamics(nn.Module):
+    """a_t from s_t and the state ``lookahead`` steps later (normalised): how the executed
+    action is read off a plan's states.
+
+    A segment model fits its first action only to tens of pixels, and under position
+    control (Push) an action a few pixels behind the agent stops it: the plans push the
+    block while the executed first actions stand still (results/tuning.md, "Executing
+    the plans"). The plan's states say where it is going; this model, fitted on the
+    data's own transitions, says which action goes there.
+    """
+
+    def __init__(self, obs_dim: int, act_dim: int, lookahead: int, hidden: int = 256) -> None:
+        super().__init__()
+        self.obs_dim, self.act_dim, self.lookahead = obs_dim, act_dim, lookahead
+        self.net = mlp(2 * obs_dim, hidden, act_dim)
+
+    def forward(self, state: torch.Tensor, later: torch.Tensor) -> torch.Tensor:
+        """(..., obs_dim) and (..., obs_dim) -> (..., act_dim), all normalised."""
+        return self.net(torch.cat([state, later - state], dim=-1))
+
+    def execute(self, segment: torch.Tensor) -> torch.Tensor:
+        """A normalised plan (B, H, D) with its actions replaced by the ones that follow the
+        plan's motion from the given state.
+
+        The plan's rows 1.. are a smooth path, but from a start a few pixels off the given
+        state (row 0 is the state itself, written in): aiming row 0's action at the plan's
+        later states would walk the agent back to that start first, and a plan that is
+        re-made every step then never leaves it. So the path is taken from row 1 on and
+        moved to start at the given state, T_j = plan_{j+1} - plan_1 + state, and row j's
+        action heads for T_{j+lookahead}. The last rows, with no state that far on, keep
+        the plan's actions.
+        """
+        k, d = self.lookahead, self.obs_dim
+        rows = segment.shape[1] - 1 - k  # rows with a target lookahead steps on
+        if rows <= 0:
+            return segment
+        states = segment[:, :, :d]
+        path = states[:, 1:] - states[:, 1:2] + states[:, :1]  # (B, H - 1, d), T_0 = state
+        actions = self(path[:, :rows], path[:, k : k + rows])
+        head = torch.cat([states[:, :rows], actions], dim=-1)
+        return torch.cat([head, segment[:, rows:]], dim=1)

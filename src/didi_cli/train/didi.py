@@ -40,7 +40,14 @@ from didi_cli.config import Config
 from didi_cli.data.windows import make_segments
 from didi_cli.errors import UsageError
 from didi_cli.models.diffusion import DiffusionPrior
-from didi_cli.models.skills import DiscFeature, Discriminator, RewardModel, SkillPolicy
+from didi_cli.models.normalizer import Normalizer
+from didi_cli.models.skills import (
+    DiscFeature,
+    Discriminator,
+    InverseDynamics,
+    RewardModel,
+    SkillPolicy,
+)
 from didi_cli.models.vae import TrajectoryVAE
 from didi_cli.planner import PlannerConfig, require_reward
 from didi_cli.store import Artifact, Store
@@ -66,6 +73,7 @@ from didi_cli.train.prior import (
 POLICY_FILE = "policy.pt"
 DISCRIMINATOR_FILE = "discriminator.pt"
 REWARD_FILE = "reward.pt"
+INVERSE_DYNAMICS_FILE = "inverse_dynamics.pt"
 
 
 class SkillConfig(Config):
@@ -113,6 +121,12 @@ class SkillConfig(Config):
     # prior's samples its discriminator claims, so diversity acts through a choice among
     # in-data plans as well as through its gradient
     disc_target: float = Field(default=0.1, ge=0.0)
+    # how the executed action is read off the policy's segment: "inverse-dynamics": a model
+    # fitted on the data's transitions maps (s_t, the plan's state idm_lookahead steps on,
+    # at most H - 1) to a_t; "plan": the segment's own actions, as the paper executes them
+    act_by: Literal["inverse-dynamics", "plan"] = "inverse-dynamics"
+    idm_lookahead: int = Field(default=12, gt=0)
+    idm_steps: int = Field(default=3000, gt=0)
     starts: Literal["any", "initial"] = "any"
     # with starts=any: copies of the states in episodes' first `horizon` steps are added to
     # make up this share of the training states (there, behaviours that share a start still
@@ -369,6 +383,54 @@ def fit_reward(
     return {"reward_model/heldout_r2": r2}
 
 
+def fit_inverse_dynamics(
+    idm: InverseDynamics, view: DatasetView, normalizer: Normalizer, config: SkillConfig
+) -> dict[str, float]:
+    """Fits a_t from (s_t, s_{t+k}) on the training episodes' transitions, then freezes it.
+    Returns its fit on the held-out episodes (R^2 of the normalised actions)."""
+    dev = next(idm.parameters()).device
+    episodes, k = view.episodes, idm.lookahead
+    rows = torch.as_tensor(
+        np.concatenate([episodes.observations, episodes.actions], axis=1), device=dev
+    )
+    norm = normalizer.normalize(rows.float())
+    states, actions = norm[:, : idm.obs_dim], norm[:, idm.obs_dim :]
+
+    def pairs(ids: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+        """(rows t, rows k steps on or the episode's last row): near its end an episode's
+        actions head for where it ends."""
+        bounds = zip(episodes.episode_starts[ids], episodes.episode_ends[ids], strict=True)
+        t = np.concatenate([np.arange(a, b - 1) for a, b in bounds] or [np.zeros(0, np.int64)])
+        ends = np.repeat(
+            episodes.episode_ends[ids] - 1,
+            episodes.episode_ends[ids] - 1 - episodes.episode_starts[ids],
+        )
+        return torch.as_tensor(t, device=dev), torch.as_tensor(np.minimum(t + k, ends), device=dev)
+
+    (train_t, train_l), (val_t, val_l) = pairs(view.train_ids), pairs(view.val_ids)
+    if len(train_t) == 0:
+        raise UsageError(
+            "no training episode has two steps to learn an action from",
+            hint="--set act_by=plan to execute the plan's own actions",
+        )
+    if len(val_t) == 0:
+        val_t, val_l = train_t, train_l
+    gen = torch.Generator(device="cpu").manual_seed(config.seed + 11)
+    opt = torch.optim.Adam(idm.parameters(), lr=1e-3)
+    for _ in range(config.idm_steps):
+        i = torch.randint(0, len(train_t), (256,), generator=gen).to(dev)
+        loss = F.mse_loss(idm(states[train_t[i]], states[train_l[i]]), actions[train_t[i]])
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+    idm.requires_grad_(False).eval()
+    with torch.no_grad():
+        pred = idm(states[val_t], states[val_l])
+    truth = actions[val_t]
+    r2 = 1.0 - float(((pred - truth) ** 2).mean() / truth.var(dim=0).mean().clamp(min=1e-12))
+    return {"inverse_dynamics/heldout_r2": r2}
+
+
 def _start_states(
     view: DatasetView, ids: np.ndarray, starts: str, early_fraction: float = 0.0, horizon: int = 1
 ) -> np.ndarray:
@@ -451,6 +513,7 @@ def train_skills(
         "act_dim": act_dim,
         "horizon": horizon,
         "skill_encoding": "one-hot",
+        "idm_lookahead": min(config.idm_lookahead, horizon - 1),
     }
     result = train(
         objective,
@@ -465,7 +528,12 @@ def train_skills(
     )
     files = {"policy": POLICY_FILE, "discriminator": DISCRIMINATOR_FILE, "reward": REWARD_FILE}
     weights = {files[key]: module.state_dict() for key, module in objective.modules().items()}
-    metrics = {k: round(v, 6) for k, v in result.final.items()}
+    fit: dict[str, float] = {}
+    if config.act_by == "inverse-dynamics":  # independent of the policy: fitted once, at the end
+        idm = InverseDynamics(obs_dim, act_dim, int(run_config["idm_lookahead"])).to(dev)
+        fit = fit_inverse_dynamics(idm, view, policy.normalizer, config)
+        weights[INVERSE_DYNAMICS_FILE] = idm.state_dict()
+    metrics = {k: round(v, 6) for k, v in {**result.final, **fit}.items()}
     metrics["steps"] = float(result.steps)
     parents = [
         prior_artifact.as_parent("prior"),
@@ -608,6 +676,17 @@ def load_policy(artifact: Artifact) -> SkillPolicy:
     )
     policy.load_state_dict(load_weights(artifact.file(POLICY_FILE)))
     return policy.eval()
+
+
+def load_executor(artifact: Artifact) -> InverseDynamics | None:
+    """The artifact's inverse-dynamics executor, or None where it acts by the plan's own
+    actions (act_by = "plan", and artifacts from before the executor existed)."""
+    c = artifact.manifest.config
+    if c.get("act_by", "plan") != "inverse-dynamics":
+        return None
+    idm = InverseDynamics(int(c["obs_dim"]), int(c["act_dim"]), int(c["idm_lookahead"]))
+    idm.load_state_dict(load_weights(artifact.file(INVERSE_DYNAMICS_FILE)))
+    return idm.eval()
 
 
 def load_discriminator(artifact: Artifact) -> Discriminator:
