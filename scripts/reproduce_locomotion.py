@@ -54,8 +54,9 @@ def skill_args(dataset: str, method: str, seed: int, a: argparse.Namespace) -> t
     args += ["--steps", str(a.skill_steps), "--set", f"method={method}"]
     args += ["--set", f"reward_weight={a.reward_weight}"]
     # the settings results/locomotion.md was measured with; the Push defaults chosen since
-    # (results/tuning.md, fourth round) are not yet measured on locomotion
-    args += ["--set", "prior_weight=50", "--set", "bank_samples=8"]
+    # (results/tuning.md: fourth round, and executing the plans) are not yet measured on
+    # locomotion
+    args += ["--set", "prior_weight=50", "--set", "bank_samples=8", "--set", "act_by=plan"]
     if method == "didi":
         args += ["--skills", str(a.skills), "--set", "disc_actions=true"]
         args += ["--set", f"early_fraction={a.early_fraction}"]
