@@ -86,7 +86,9 @@ class SkillConfig(Config):
     is where it leads. Over seeds 0-2: every scripted strategy followed by some skill
     (purity 0.82-0.91), held-out discriminability 0.95-0.96, in-distribution ratio
     1.29-1.38; the earlier defaults (displacement features, nearest sample alone,
-    prior_weight 50, 8 samples) followed none of them (purity 0.34-0.45).
+    prior_weight 50, 8 samples) followed none of them (purity 0.34-0.45). The executed
+    action comes from the inverse-dynamics executor (act_by): with the plan's own first
+    action the same skills stood still in closed loop (tuning.md, fifth round).
     """
 
     method: Literal["didi", "kmeans-di", "vae-di", "vae-di-fixed", "diffuser", "single"] = "didi"
