@@ -24,7 +24,7 @@ from didi_cli.api import Array, Behaviour
 from didi_cli.config import Config
 from didi_cli.errors import UsageError
 from didi_cli.models.diffusion import DiffusionPrior
-from didi_cli.models.skills import Discriminator, RewardModel
+from didi_cli.models.skills import Discriminator, InverseDynamics, RewardModel
 from didi_cli.store import Artifact, Store
 
 
@@ -58,9 +58,11 @@ class DiffuserPlanner(Behaviour):
         config: PlannerConfig | None = None,
         *,
         reward: RewardModel | None = None,
+        executor: InverseDynamics | None = None,
         device: str = "cpu",
     ) -> None:
         self.device = torch.device(device)
+        self.executor = executor.to(self.device) if executor is not None else None
         self.prior = prior.to(self.device).eval().requires_grad_(False)
         self.disc = discriminator.to(self.device).eval().requires_grad_(False)
         self._num_skills = num_skills
@@ -83,7 +85,7 @@ class DiffuserPlanner(Behaviour):
     ) -> DiffuserPlanner:
         """The planner over a skills artifact's prior, guided by its discriminator: a DIDI
         skills artifact, or a diffuser artifact (its settings unless ``config`` is given)."""
-        from didi_cli.train.didi import load_discriminator, load_reward
+        from didi_cli.train.didi import load_discriminator, load_executor, load_reward
         from didi_cli.train.prior import load_diffusion_prior
 
         c = skills.manifest.config
@@ -96,6 +98,7 @@ class DiffuserPlanner(Behaviour):
             int(c["skills"]),
             config,
             reward=load_reward(skills),
+            executor=load_executor(skills),
             device=device,
         )
         planner.artifact = skills
@@ -134,4 +137,6 @@ class DiffuserPlanner(Behaviour):
         with torch.no_grad():  # x0: the last step's clean estimate, state in-painted
             best = self._log_q(x0, z).reshape(b, p).argmax(dim=1)
             chosen = x0.reshape(b, p, *x0.shape[1:])[torch.arange(b), best]
+            if self.executor is not None:  # the guide's executor, as its skills act
+                chosen = self.executor.execute(chosen)
             return prior.normalizer.unnormalize(chosen).cpu().numpy()

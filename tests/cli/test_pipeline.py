@@ -70,6 +70,27 @@ def test_chain_through_pipes_and_python_api(
     assert plan.shape == (8, 7)
     # raw units, and the first state of the plan is the given state
     np.testing.assert_allclose(plan[0, :5], start, rtol=1e-5, atol=1e-3)
+    # the plan carries the executed actions: act is its first, the executor's by default
+    np.testing.assert_allclose(lib.act(start, skill=0), plan[0, 5:], rtol=1e-5, atol=1e-4)
+    assert isinstance(lib, didi_cli.Skills) and lib.executor is not None
+
+
+def test_act_by_plan_executes_the_plans_own_actions(didi: Didi, store: Path, prior: str) -> None:
+    import torch
+
+    args = ("train-skills", "--prior", prior, "--steps", "2", "--json", *TINY_SKILLS)
+    trained = didi(*args, "--set", "act_by=plan")
+    assert trained.code == 0, trained.stderr
+    artifact = Store(store).resolve(trained.json()["artifact"])
+    assert not artifact.has_file("inverse_dynamics.pt")
+    lib = didi_cli.load_skills(artifact.ref, store=store)
+    assert isinstance(lib, didi_cli.Skills) and lib.executor is None
+    start = np.array([100.0, 200.0, 300.0, 250.0, 1.0], dtype=np.float32)
+    with torch.no_grad():  # the policy's own first action, unnormalised
+        state = lib.policy.normalize_state(torch.as_tensor(start[None]))
+        segment = lib.policy(state, torch.eye(lib.num_skills)[:1])
+        own = lib.policy.normalizer.unnormalize(segment)[0, 0, 5:].numpy()
+    np.testing.assert_allclose(lib.act(start, skill=0), own, rtol=1e-5, atol=1e-4)
 
 
 @pytest.mark.parametrize(("method", "skills"), [("kmeans-di", 3), ("single", 1)])
@@ -145,6 +166,9 @@ def test_diffuser_plans_toward_a_didi_artifacts_skills(didi: Didi, store: Path, 
     assert lib.config.plans == 2
     start = np.array([100.0, 200.0, 300.0, 250.0, 1.0], dtype=np.float32)
     assert lib.act(start, 1).shape == (2,)
+    # it executes as its guide's skills do: through the guide's inverse-dynamics executor
+    assert artifact.manifest.config["act_by"] == "inverse-dynamics"
+    assert artifact.has_file("inverse_dynamics.pt") and lib.executor is not None
     ev = didi("evaluate", ref, "--samples", "3", "--episodes", "1", "--json")
     assert ev.code == 0, ev.stderr
     out = ev.json()

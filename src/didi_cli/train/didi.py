@@ -578,9 +578,11 @@ def _publish_planner(
         )
     keep = ["skills", "obs_dim", "act_dim", "horizon", "dataset"]
     keep += ["disc_hidden", "disc_start", "disc_actions", "disc_feature", "reward_weight"]
+    keep += ["idm_lookahead"]
     run_config = {
         **config.model_dump(mode="json"),
         **{key: gc[key] for key in keep if key in gc},
+        "act_by": gc.get("act_by", "plan"),  # it executes as its guide does
         "prior": prior_artifact.ref,
         "guide": guide.ref,
         "skill_encoding": "one-hot",
@@ -588,8 +590,9 @@ def _publish_planner(
     require_reward(config.planner, guide.has_file(REWARD_FILE), guide.ref)
     with store.draft("skills", name) as draft:
         shutil.copy(guide.file(DISCRIMINATOR_FILE), draft.dir / DISCRIMINATOR_FILE)
-        if guide.has_file(REWARD_FILE):
-            shutil.copy(guide.file(REWARD_FILE), draft.dir / REWARD_FILE)
+        for extra in (REWARD_FILE, INVERSE_DYNAMICS_FILE):
+            if guide.has_file(extra):
+                shutil.copy(guide.file(extra), draft.dir / extra)
         draft.config = run_config
         draft.parents = [
             prior_artifact.as_parent("prior"),
