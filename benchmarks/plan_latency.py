@@ -87,7 +87,7 @@ def main() -> None:
             f"Command: `python benchmarks/{Path(__file__).name} {' '.join(sys.argv[1:])}`\n\n"
             f"Machine: {machine}, device {args.device}.\n\n"
             "| | median ms | p90 ms | calls |\n|---|---|---|---|\n"
-            f"| DIDI `act` (one policy forward pass) | {report['act_median_ms']} | "
+            f"| DIDI `act` (one policy forward pass and the executor) | {report['act_median_ms']} | "
             f"{report['act_p90_ms']} | {args.act_calls} |\n"
             f"| Diffuser planner ({args.plans} plans, {args.steps} guided DDIM steps) | "
             f"{report['plan_median_ms']} | {report['plan_p90_ms']} | {args.plan_calls} |\n\n"
