@@ -73,11 +73,20 @@ def test_chain_through_pipes_and_python_api(
     # the plan carries the executed actions: act is its first, the executor's by default
     np.testing.assert_allclose(lib.act(start, skill=0), plan[0, 5:], rtol=1e-5, atol=1e-4)
     assert isinstance(lib, didi_cli.Skills) and lib.executor is not None
+    assert not np.allclose(lib.act(start, skill=0), _own_first_action(lib, start))
+
+
+def _own_first_action(lib: didi_cli.Skills, start: np.ndarray) -> np.ndarray:
+    """The policy's own first action for skill 0, unnormalised (no executor)."""
+    import torch
+
+    with torch.no_grad():
+        state = lib.policy.normalize_state(torch.as_tensor(start[None]))
+        segment = lib.policy(state, torch.eye(lib.num_skills)[:1])
+        return lib.policy.normalizer.unnormalize(segment)[0, 0, 5:].numpy()
 
 
 def test_act_by_plan_executes_the_plans_own_actions(didi: Didi, store: Path, prior: str) -> None:
-    import torch
-
     args = ("train-skills", "--prior", prior, "--steps", "2", "--json", *TINY_SKILLS)
     trained = didi(*args, "--set", "act_by=plan")
     assert trained.code == 0, trained.stderr
@@ -86,10 +95,7 @@ def test_act_by_plan_executes_the_plans_own_actions(didi: Didi, store: Path, pri
     lib = didi_cli.load_skills(artifact.ref, store=store)
     assert isinstance(lib, didi_cli.Skills) and lib.executor is None
     start = np.array([100.0, 200.0, 300.0, 250.0, 1.0], dtype=np.float32)
-    with torch.no_grad():  # the policy's own first action, unnormalised
-        state = lib.policy.normalize_state(torch.as_tensor(start[None]))
-        segment = lib.policy(state, torch.eye(lib.num_skills)[:1])
-        own = lib.policy.normalizer.unnormalize(segment)[0, 0, 5:].numpy()
+    own = _own_first_action(lib, start)
     np.testing.assert_allclose(lib.act(start, skill=0), own, rtol=1e-5, atol=1e-4)
 
 

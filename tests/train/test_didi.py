@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import pytest
 import torch
 
@@ -174,10 +176,8 @@ def test_reward_fit_learns_a_learnable_reward_and_freezes_it() -> None:
     assert untrained["reward_model/heldout_r2"] < 0.5  # the measure can say "bad fit"
 
 
-def _point_mass_view(episodes: int = 40, length: int = 30) -> object:
+def _point_mass_view(episodes: int = 40, length: int = 30) -> SimpleNamespace:
     """Episodes of s_{t+1} = s_t + a_t with one action per episode (plus jitter)."""
-    from types import SimpleNamespace
-
     import numpy as np
 
     from didi_cli.data.episodes import from_episode_list
@@ -188,17 +188,14 @@ def _point_mass_view(episodes: int = 40, length: int = 30) -> object:
         a = rng.uniform(-1, 1, (length, 2)) * 0.05 + rng.uniform(-1, 1, 2)
         obs.append(np.cumsum(np.vstack([rng.uniform(-5, 5, (1, 2)), a[:-1]]), axis=0))
         act.append(a)
-    view = SimpleNamespace(
+    return SimpleNamespace(
         episodes=from_episode_list(obs, act, source="test"),
         train_ids=np.arange(episodes - 8),
         val_ids=np.arange(episodes - 8, episodes),
     )
-    return view
 
 
 def test_inverse_dynamics_learns_the_action_that_reaches_a_later_state() -> None:
-    from types import SimpleNamespace
-
     import numpy as np
 
     from didi_cli.data.episodes import from_episode_list
@@ -209,7 +206,7 @@ def test_inverse_dynamics_learns_the_action_that_reaches_a_later_state() -> None
 
     torch.manual_seed(0)
     view = _point_mass_view()
-    rows = np.concatenate([view.episodes.observations, view.episodes.actions], axis=1)  # type: ignore[attr-defined]
+    rows = np.concatenate([view.episodes.observations, view.episodes.actions], axis=1)
     norm = Normalizer.fit(rows)
     config = SkillConfig(idm_steps=600)
     idm = InverseDynamics(2, 2, lookahead=4)

@@ -125,7 +125,8 @@ class SkillConfig(Config):
     disc_target: float = Field(default=0.1, ge=0.0)
     # how the executed action is read off the policy's segment: "inverse-dynamics": a model
     # fitted on the data's transitions maps (s_t, the plan's state idm_lookahead steps on,
-    # at most H - 1) to a_t; "plan": the segment's own actions, as the paper executes them
+    # at most H - 2, so row 0 has a target) to a_t; "plan": the segment's own actions, as the
+    # paper executes them
     act_by: Literal["inverse-dynamics", "plan"] = "inverse-dynamics"
     idm_lookahead: int = Field(default=12, gt=0)
     idm_steps: int = Field(default=3000, gt=0)
@@ -401,13 +402,11 @@ def fit_inverse_dynamics(
     def pairs(ids: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
         """(rows t, rows k steps on or the episode's last row): near its end an episode's
         actions head for where it ends."""
-        bounds = zip(episodes.episode_starts[ids], episodes.episode_ends[ids], strict=True)
-        t = np.concatenate([np.arange(a, b - 1) for a, b in bounds] or [np.zeros(0, np.int64)])
-        ends = np.repeat(
-            episodes.episode_ends[ids] - 1,
-            episodes.episode_ends[ids] - 1 - episodes.episode_starts[ids],
-        )
-        return torch.as_tensor(t, device=dev), torch.as_tensor(np.minimum(t + k, ends), device=dev)
+        first, last = episodes.episode_starts[ids], episodes.episode_ends[ids] - 1
+        spans = [np.arange(a, b) for a, b in zip(first, last, strict=True)]
+        t = np.concatenate([*spans, np.zeros(0, np.int64)])
+        later = np.minimum(t + k, np.repeat(last, last - first))
+        return torch.as_tensor(t, device=dev), torch.as_tensor(later, device=dev)
 
     (train_t, train_l), (val_t, val_l) = pairs(view.train_ids), pairs(view.val_ids)
     if len(train_t) == 0:
@@ -515,7 +514,8 @@ def train_skills(
         "act_dim": act_dim,
         "horizon": horizon,
         "skill_encoding": "one-hot",
-        "idm_lookahead": min(config.idm_lookahead, horizon - 1),
+        # execute() reads the path from row 1, so row 0 has a target only up to H - 2 on
+        "idm_lookahead": max(1, min(config.idm_lookahead, horizon - 2)),
     }
     result = train(
         objective,
