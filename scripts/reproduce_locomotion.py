@@ -53,9 +53,9 @@ def skill_args(dataset: str, method: str, seed: int, a: argparse.Namespace) -> t
     args = ["train-skills", "--prior", f"prior/{dataset}", "--name", name, "--seed", str(seed)]
     args += ["--steps", str(a.skill_steps), "--set", f"method={method}"]
     args += ["--set", f"reward_weight={a.reward_weight}"]
-    # the settings results/locomotion.md was measured with; the Push defaults chosen since
-    # (results/tuning.md: fourth round, and executing the plans) are not yet measured on
-    # locomotion
+    # the settings measured on locomotion: the Push defaults collapse halfcheetah's skills
+    # onto one walk, and the executor lowers its returns (results/tuning.md, "Locomotion,
+    # second round")
     args += ["--set", "prior_weight=50", "--set", "bank_samples=8", "--set", "act_by=plan"]
     if method == "didi":
         args += ["--skills", str(a.skills), "--set", "disc_actions=true"]
