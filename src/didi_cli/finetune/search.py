@@ -32,6 +32,7 @@ from didi_cli.api import Skills
 from didi_cli.config import Config
 from didi_cli.eval.rollout import Rollouts, episode_limit, rollout
 from didi_cli.finetune.tasks import PushTask, expert_demos
+from didi_cli.models.skills import SkillPolicy
 
 
 class FinetuneConfig(Config):
@@ -159,42 +160,49 @@ def _windows(skills: Skills, tasks: list[PushTask], demos: int, seed: int) -> li
     ]
 
 
-def _imitation_loss(skills: Skills, windows: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+def _imitation_loss(policy: SkillPolicy, windows: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
     """Per row of z (B, K) and window (B, H, D): the policy's segment against the window."""
-    out = skills.policy(windows[:, 0, : skills.obs_dim], z)
+    out = policy(windows[:, 0, : policy.obs_dim], z)
     return ((out - windows) ** 2).mean(dim=(1, 2))
 
 
 def _z_il(skills: Skills, tasks: list[PushTask], c: FinetuneConfig) -> Tuned:
-    """Start each task's z at the learned skill that fits its demonstrations best, then
-    descend on z alone."""
-    n, k = len(tasks), skills.num_skills
-    windows = _windows(skills, tasks, c.demos, c.seed)
-    skills.policy.requires_grad_(False)
-    eye = torch.eye(k)
-    with torch.no_grad():
-        start = [eye[_best_skill(skills, w)] for w in windows]
-    z = torch.stack(start).clone().requires_grad_(True)  # (tasks, K)
-    opt = torch.optim.Adam([z], lr=c.z_learning_rate)
-    gen = torch.Generator().manual_seed(c.seed)
-    for _ in range(c.fit_steps):
-        picks = [w[torch.randint(0, len(w), (c.batch_size,), generator=gen)] for w in windows]
-        zs = z.repeat_interleave(c.batch_size, dim=0)
-        loss = _imitation_loss(skills, torch.cat(picks), zs).mean()
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-    skills.policy.requires_grad_(True)
-    tuned = z.detach().numpy().astype(np.float32)
-    return Tuned(tuned, None, np.zeros(n, bool), np.zeros(n, np.int64))
+    n = len(tasks)
+    z = fit_z(skills.policy, _windows(skills, tasks, c.demos, c.seed), c)
+    return Tuned(z, None, np.zeros(n, bool), np.zeros(n, np.int64))
 
 
-def _best_skill(skills: Skills, windows: torch.Tensor) -> int:
+def fit_z(
+    policy: SkillPolicy, windows: list[torch.Tensor], c: FinetuneConfig
+) -> npt.NDArray[np.float32]:
+    """Per task (its normalised demonstration windows): z started at the learned skill that
+    fits best, then descended on, the policy frozen -> (tasks, K)."""
+    eye = torch.eye(policy.num_skills)
+    policy.requires_grad_(False)
+    try:
+        with torch.no_grad():
+            z = torch.stack([eye[_best_skill(policy, w)] for w in windows])
+        z.requires_grad_(True)
+        opt = torch.optim.Adam([z], lr=c.z_learning_rate)
+        gen = torch.Generator().manual_seed(c.seed)
+        for _ in range(c.fit_steps):
+            picks = [w[torch.randint(0, len(w), (c.batch_size,), generator=gen)] for w in windows]
+            zs = z.repeat_interleave(c.batch_size, dim=0)
+            loss = _imitation_loss(policy, torch.cat(picks), zs).mean()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+    finally:
+        policy.requires_grad_(True)
+    return z.detach().numpy().astype(np.float32)
+
+
+def _best_skill(policy: SkillPolicy, windows: torch.Tensor) -> int:
     """The learned skill whose segments are nearest the windows."""
-    k = skills.num_skills
+    k = policy.num_skills
     eye = torch.eye(k)
     fits = [
-        float(_imitation_loss(skills, windows, eye[i].expand(len(windows), k)).mean())
+        float(_imitation_loss(policy, windows, eye[i].expand(len(windows), k)).mean())
         for i in range(k)
     ]
     return int(np.argmin(fits))
