@@ -3,10 +3,12 @@
 Both sides get the same budget per task: ``episodes`` interactions with a sparse success
 reward (``rl``), or ``demos`` expert demonstrations (``il``).
 
-- z, rl: the K learned skills are tried first, then blends of two skills
-  (z = (1 - a) z_i + a z_j, a uniform), until one succeeds or the budget is spent. A
-  sparse reward ranks no failure above another, so this is a search from the skills over
-  the skill space, and it keeps the first z that succeeds.
+- z, rl: the K learned skills are tried first, then skills with Gaussian noise on z
+  (z = z_i + z_noise * eps, i at random), until one succeeds or the budget is spent. A
+  sparse reward ranks no failure above another, so this is a random search from the
+  skills over the skill space, and it keeps the first z that succeeds. (Noise on every
+  entry of z varies the behaviour more than blends of two skills do: on the first 20
+  Push-T tasks, 50 episodes, it found 6 against 2; results/tuning.md.)
 - z, il: z starts at the learned skill whose segments fit the demonstrations' windows
   best and is fitted from there by gradient descent, the policy frozen.
 - policy, rl: the policy explores with temporally correlated action noise; an episode that
@@ -42,6 +44,7 @@ class FinetuneConfig(Config):
     tune: Literal["z", "policy"] = "z"
     fit_steps: int = Field(default=100, gt=0)  # il, and imitating a success (rl, policy)
     z_learning_rate: float = Field(default=0.05, gt=0.0)
+    z_noise: float = Field(default=0.5, ge=0.0)  # rl, z: the search's spread around a skill
     policy_learning_rate: float = Field(default=1e-4, gt=0.0)
     batch_size: int = Field(default=16, gt=0)  # windows per task and step
     action_noise: float = Field(default=25.0, ge=0.0)  # rl, policy: px, correlated over time
@@ -112,26 +115,32 @@ def _z_rl(
     skills: Skills, tasks: list[PushTask], c: FinetuneConfig, rng: np.random.Generator
 ) -> Tuned:
     n, k = len(tasks), skills.num_skills
-    eye = np.eye(k, dtype=np.float32)
-    z = np.tile(eye[0], (n, 1))
+    z = np.tile(np.eye(k, dtype=np.float32)[0], (n, 1))
     found = np.zeros(n, dtype=bool)
     used = np.zeros(n, dtype=np.int64)
     for episode in range(c.episodes):
         todo = np.flatnonzero(~found)
         if todo.size == 0:
             break
-        if episode < k:  # the learned skills first
-            trial = np.tile(eye[episode], (todo.size, 1))
-        else:  # then blends of two of them
-            i, j = rng.integers(0, k, todo.size), rng.integers(0, k, todo.size)
-            a = rng.uniform(0, 1, (todo.size, 1)).astype(np.float32)
-            trial = (1 - a) * eye[i] + a * eye[j]
+        trial = search_trials(episode, k, todo.size, c.z_noise, rng)
         run = _episodes(skills, [tasks[t] for t in todo], trial, c, seed=episode)
         used[todo] += 1
         won = run.success
         z[todo[won]] = trial[won]
         found[todo[won]] = True
     return Tuned(z, None, found, used)
+
+
+def search_trials(
+    episode: int, k: int, count: int, noise: float, rng: np.random.Generator
+) -> npt.NDArray[np.float32]:
+    """The z of the search's episode ``episode`` for ``count`` tasks: the learned skills
+    first, then a skill at random with Gaussian noise on every entry -> (count, K)."""
+    eye = np.eye(k, dtype=np.float32)
+    if episode < k:
+        return np.tile(eye[episode], (count, 1))
+    i = rng.integers(0, k, count)
+    return (eye[i] + noise * rng.standard_normal((count, k))).astype(np.float32)
 
 
 def _episode_windows(
