@@ -7,8 +7,9 @@ reward (``rl``), or ``demos`` expert demonstrations (``il``).
   (z = z_i + z_noise * eps, i at random), until one succeeds or the budget is spent. A
   sparse reward ranks no failure above another, so this is a random search from the
   skills over the skill space, and it keeps the first z that succeeds. (Noise on every
-  entry of z varies the behaviour more than blends of two skills do: on the first 20
-  Push-T tasks, 50 episodes, it found 6 against 2; results/tuning.md.)
+  entry of z reaches behaviours blends of two skills do not: over the 50 tasks of each
+  shape, 50 episodes, it solved 14/12/20% against 12/8/12% on Push-T/F/7;
+  results/tuning.md.)
 - z, il: z starts at the learned skill whose segments fit the demonstrations' windows
   best and is fitted from there by gradient descent, the policy frozen.
 - policy, rl: the policy explores with temporally correlated action noise; an episode that
