@@ -233,7 +233,9 @@ def test_interrupted_run_resumes_to_the_same_weights(
 
     def train_skills(name: str, *extra: str) -> Result:
         args = ("--prior", prior, "--name", name, "--steps", "10", "--seed", "3")
-        return didi("train-skills", *args, *extra, *TINY_SKILLS)
+        # a warm-up longer than the cut: the resumed run must carry on its ramp, not restart it
+        warm = ("--set", "prior_warmup=9")
+        return didi("train-skills", *args, *warm, *extra, *TINY_SKILLS)
 
     full = train_skills("full")
     assert full.code == 0, full.stderr
@@ -243,11 +245,11 @@ def test_interrupted_run_resumes_to_the_same_weights(
     def killed_at_7(objective: object, **kwargs: object) -> object:
         step = objective.step  # type: ignore[attr-defined]
 
-        def step_then_maybe_die() -> dict[str, float]:
+        def step_then_maybe_die(t: int) -> dict[str, float]:
             calls["n"] += 1
             if calls["n"] == 8:
                 raise KeyboardInterrupt
-            return step()  # type: ignore[no-any-return]
+            return step(t)  # type: ignore[no-any-return]
 
         objective.step = step_then_maybe_die  # type: ignore[attr-defined]
         return original(objective, **kwargs)  # type: ignore[arg-type]

@@ -90,6 +90,21 @@ def test_a_claimed_target_trades_nearness_for_the_skills_claim() -> None:
     torch.testing.assert_close(plain, bank[:, 0])
 
 
+def test_prior_warmup_ramps_the_prior_weight_by_the_step_it_is_told() -> None:
+    obj = objective(prior_target="one-step", prior_weight=10.0, prior_warmup=4)
+    used: list[float] = []
+    losses = obj._losses
+
+    def spy(*args: object) -> object:
+        used.append(float(args[-1]))  # type: ignore[arg-type]
+        return losses(*args)  # type: ignore[arg-type]
+
+    obj._losses = spy  # type: ignore[method-assign]
+    for t in (0, 1, 2, 3, 7, 1):  # by t, not by calls: a resumed run carries on its ramp
+        obj.step(t)
+    assert used == [2.5, 5.0, 7.5, 10.0, 10.0, 5.0]
+
+
 def test_discriminator_features_read_what_they_say() -> None:
     from didi_cli.models.skills import disc_features
 

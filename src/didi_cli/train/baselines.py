@@ -118,7 +118,7 @@ class ImitationObjective:
         out = self.policy(segment[:, 0, : self.policy.obs_dim], z)
         return F.mse_loss(out, segment)
 
-    def step(self) -> dict[str, float]:
+    def step(self, t: int) -> dict[str, float]:
         batches, labels = self.train
         idx = torch.randint(0, len(batches), (self.batch_size,), device=batches.starts.device)
         loss = self._loss(batches, labels, idx)

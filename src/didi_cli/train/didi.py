@@ -98,6 +98,10 @@ class SkillConfig(Config):
     policy_residual: bool = False  # later states as offsets from the given one
     diversity_weight: float = Field(default=1.0, ge=0.0)
     prior_weight: float = Field(default=150.0, ge=0.0)
+    # the prior term's weight rises linearly from 0 over the first this many steps: held at
+    # full strength from step 1, it keeps skills that start alike alike (the discriminator
+    # never leaves chance) wherever the prior's samples from a state agree (halfcheetah)
+    prior_warmup: int = Field(default=0, ge=0)
     reward_weight: float = Field(default=0.0, ge=0.0)  # the reward term, R(tau) per step
     reward_fit_steps: int = Field(default=2000, ge=0)  # R(tau) is fitted before training
     # how the reward acts: "target": it picks, among the prior's samples at a state, the one
@@ -293,8 +297,10 @@ class DIDIObjective:
         z: torch.Tensor,
         bank: torch.Tensor | None,
         bank_reward: torch.Tensor | None = None,
+        prior_weight: float | None = None,
     ) -> tuple[torch.Tensor, dict[str, torch.Tensor], torch.Tensor]:
         c = self.config
+        prior_weight = c.prior_weight if prior_weight is None else prior_weight
         onehot = F.one_hot(z, c.skills).float()
         segment = self.policy(state, onehot)
         target, weight = self.prior_target(segment, state, bank, bank_reward, z)
@@ -304,7 +310,7 @@ class DIDIObjective:
         logits = self.disc(segment, noise=c.disc_noise)
         # diversity = log q(z|tau) - log p(z) with a uniform p(z)
         diversity = -F.cross_entropy(logits, z) + float(np.log(c.skills))
-        total = c.prior_weight * prior_loss - c.diversity_weight * diversity
+        total = prior_weight * prior_loss - c.diversity_weight * diversity
         parts = {"loss/prior_reg": prior_loss, "objective/diversity": diversity}
         if self.reward is not None and c.reward_weight > 0:
             r = self.reward(segment).mean()
@@ -313,12 +319,13 @@ class DIDIObjective:
             parts["objective/reward"] = r
         return total, parts, segment
 
-    def step(self) -> dict[str, float]:
+    def step(self, t: int) -> dict[str, float]:
         c = self.config
         state, z, idx = self._batch(self.starts, c.batch_size)
         bank = self.bank[idx] if self.bank is not None else None
         rated = self.bank_reward[idx] if self.bank_reward is not None else None
-        total, parts, segment = self._losses(state, z, bank, rated)
+        ramp = min(1.0, (t + 1) / c.prior_warmup) if c.prior_warmup > 0 else 1.0
+        total, parts, segment = self._losses(state, z, bank, rated, ramp * c.prior_weight)
         self.policy_opt.zero_grad(set_to_none=True)
         total.backward()
         self.policy_opt.step()

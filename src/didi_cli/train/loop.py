@@ -1,6 +1,7 @@
 """The one training loop: steps, metrics CSV, atomic checkpoints, exact resume.
 
-An objective owns its modules and optimisers and supplies ``step() -> metrics``; the loop
+An objective owns its modules and optimisers and supplies ``step(t) -> metrics`` (t: the
+steps already taken, so a schedule resumes where it stopped); the loop
 owns everything else. A run lives in ``<store>/.runs/<kind>-<name>/`` until it finishes
 and is published as an artifact; killing it at any moment leaves the last checkpoint
 (written aside, then renamed) and never touches a published artifact.
@@ -32,7 +33,7 @@ class Objective(Protocol):
 
     def modules(self) -> dict[str, nn.Module]: ...
     def optimizers(self) -> dict[str, torch.optim.Optimizer]: ...
-    def step(self) -> dict[str, float]: ...
+    def step(self, t: int) -> dict[str, float]: ...
     def validate(self) -> dict[str, float]: ...
 
 
@@ -109,7 +110,7 @@ def train(
         _set_mode(objective, train=True)
         try:
             while step < steps:
-                metrics = objective.step()
+                metrics = objective.step(step)
                 step += 1
                 final.update(metrics)
                 if step % log_every == 0 or step == steps:

@@ -82,7 +82,7 @@ class PriorObjective:
     def optimizers(self) -> dict[str, torch.optim.Optimizer]:
         return {"model": self.optimizer}
 
-    def step(self) -> dict[str, float]:
+    def step(self, t: int) -> dict[str, float]:
         loss = self.model.loss(self.train_batches.sample(self.config.batch_size))
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
