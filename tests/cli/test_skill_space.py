@@ -36,6 +36,11 @@ def test_stitch_reports_each_stretch_and_draws_it(didi: Didi, store: Path, skill
     metrics = report["metrics"]
     assert 0.0 <= metrics["stretches_matched"] <= 1.0
     assert metrics["breakdowns"] == sum(bool(e["breakdown"]) for e in report["episodes"])
+    clean = [
+        not e["breakdown"] and all(s["matched"] for s in e["stretches"] if s["reached"])
+        for e in report["episodes"]
+    ]
+    assert metrics["episodes_clean"] == sum(clean) / len(clean)
     files = Store(store).resolve(report["artifact"]).manifest.files
     assert {"stitch.png", "stitch.gif", "report.json"} <= set(files)
     assert Path(report["video"]).read_bytes()[:6] == b"GIF89a"

@@ -121,12 +121,16 @@ def stitch(store: Store, artifact: Artifact, text: str, config: StitchConfig) ->
     ]
     reached = [s for ep in episodes for s in ep["stretches"] if s["reached"]]
     jumps = [j["ratio"] for ep in episodes for j in ep["switches"]]
+    # what the stitch is for: every stretch its own skill and nothing broke down
+    clean = [not ep["breakdown"] and all(s["matched"] for s in ep["stretches"] if s["reached"])
+             for ep in episodes]  # fmt: skip
     metrics = {
         "episodes": float(len(episodes)),
         "stretches_matched": round(float(np.mean([s["matched"] for s in reached])), 6)
         if reached
         else 0.0,
         "breakdowns": float(sum(bool(ep["breakdown"]) for ep in episodes)),
+        "episodes_clean": round(float(np.mean(clean)), 6),
         "reference_accuracy": round(reference.accuracy, 6),
         "max_switch_jump_ratio": round(float(max(jumps)), 6) if jumps else 0.0,
     }
