@@ -6,8 +6,10 @@ locomotion dataset already in the store), the ``didi`` commands themselves:
 
     fetch-data D                                   (generated datasets only)
     train-prior --dataset dataset/D --set horizon=H                  -> prior/D
-    train-skills --prior prior/D --skills 3 --set reward_weight=W ... -> skills/D-didi
-    train-skills --prior prior/D --set method=single --set reward_weight=W -> skills/D-single
+    train-skills --prior prior/D --skills 3 --config locomotion --set reward_weight=W
+                                                                    -> skills/D-didi
+    train-skills --prior prior/D --set method=single --config locomotion
+                 --set reward_weight=W                              -> skills/D-single
     train-skills --prior prior/D --set method=diffuser --set guide=skills/D-didi
                  --set planner.reward_weight=W                      -> skills/D-diffuser
     evaluate skills/D-didi skills/D-single skills/D-diffuser (closed loop, up to 1000 steps)
@@ -52,15 +54,11 @@ def skill_args(dataset: str, method: str, seed: int, a: argparse.Namespace) -> t
     name = skill_name(dataset, method, seed)
     args = ["train-skills", "--prior", f"prior/{dataset}", "--name", name, "--seed", str(seed)]
     args += ["--steps", str(a.skill_steps), "--set", f"method={method}"]
-    args += ["--set", f"reward_weight={a.reward_weight}"]
-    # the settings measured on locomotion: the Push defaults collapse halfcheetah's skills
-    # onto one walk, and the executor lowers its returns (results/tuning.md, "Locomotion,
-    # second round")
-    args += ["--set", "prior_weight=50", "--set", "bank_samples=8", "--set", "act_by=plan"]
+    # the settings measured on locomotion (src/didi_cli/configs/locomotion.toml): the Push
+    # defaults collapse halfcheetah's skills onto one walk
+    args += ["--config", "locomotion", "--set", f"reward_weight={a.reward_weight}"]
     if method == "didi":
-        args += ["--skills", str(a.skills), "--set", "disc_actions=true"]
-        args += ["--set", f"early_fraction={a.early_fraction}"]
-        args += ["--set", "disc_feature=displacement", "--set", "disc_target=0"]
+        args += ["--skills", str(a.skills)]
     elif method == "diffuser":  # DIDI's prior, guided by its discriminator and reward model
         guide = skill_name(dataset, "didi", seed)
         args = ["train-skills", "--prior", f"prior/{dataset}", "--name", name]
@@ -99,7 +97,6 @@ def main() -> None:
     parser.add_argument("--skill-steps", type=int, default=1500)
     parser.add_argument("--skills", type=int, default=3)
     parser.add_argument("--reward-weight", type=float, default=0.3)
-    parser.add_argument("--early-fraction", type=float, default=0.25)
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--episodes", type=int, default=5)
     parser.add_argument("--planner-episodes", type=int, default=2)

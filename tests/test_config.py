@@ -50,3 +50,22 @@ def test_bad_value_and_bad_syntax() -> None:
         parse_set(["novalue"])
     with pytest.raises(UsageError, match="not found"):
         resolve(Toy, config_file=Path("/nonexistent.toml"))
+
+
+def test_a_shipped_config_is_named_and_every_one_is_valid_for_train_skills(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from didi_cli.config import shipped_configs
+    from didi_cli.train.didi import SkillConfig
+
+    assert "locomotion" in shipped_configs()
+    for name in shipped_configs():  # a key a shipped file misspells fails here, not for users
+        resolve(SkillConfig, config_file=Path(name))
+    loco = resolve(SkillConfig, config_file=Path("locomotion"), sets=["prior_weight=70"])
+    assert loco.act_by == "plan" and loco.prior_weight == 70.0  # --set still wins
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "locomotion").write_text("prior_weight = 5.0\n")  # a file of that name wins
+    assert resolve(SkillConfig, config_file=Path("locomotion")).prior_weight == 5.0
+    with pytest.raises(UsageError) as err:
+        resolve(SkillConfig, config_file=Path("nope"))
+    assert "locomotion" in (err.value.hint or "")

@@ -52,9 +52,24 @@ def parse_set(items: Sequence[str]) -> dict[str, Any]:
     return out
 
 
+SHIPPED = Path(__file__).parent / "configs"  # named configs: --config locomotion
+
+
+def shipped_configs() -> list[str]:
+    return sorted(p.stem for p in SHIPPED.glob("*.toml"))
+
+
 def load_toml(path: Path) -> dict[str, Any]:
+    """A TOML config file, or a shipped config by name (``--config locomotion``)."""
+    named = SHIPPED / f"{path}.toml"
+    if not path.is_file() and str(path) == path.name and not path.suffix and named.is_file():
+        path = named
     if not path.is_file():
-        raise UsageError(f"config file not found: {path}", hint="check the --config path")
+        raise UsageError(
+            f"config file not found: {path}",
+            hint="check the --config path, or name a shipped config: "
+            + ", ".join(shipped_configs()),
+        )
     try:
         return tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as exc:

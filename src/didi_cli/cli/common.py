@@ -34,7 +34,11 @@ JsonOpt = Annotated[
 ]
 SeedOpt = Annotated[int | None, typer.Option("--seed", help="Random seed.")]
 ConfigOpt = Annotated[
-    Path | None, typer.Option("--config", help="TOML file of config values (overridden by --set).")
+    Path | None,
+    typer.Option(
+        "--config",
+        help="TOML file of config values, or a shipped config's name (locomotion); --set wins.",
+    ),
 ]
 SetOpt = Annotated[
     list[str] | None, typer.Option("--set", help="Override a config value: key=value (repeatable).")
