@@ -98,9 +98,10 @@ class SkillConfig(Config):
     policy_residual: bool = False  # later states as offsets from the given one
     diversity_weight: float = Field(default=1.0, ge=0.0)
     prior_weight: float = Field(default=150.0, ge=0.0)
-    # the prior term's weight rises linearly from 0 over the first this many steps: held at
-    # full strength from step 1, it keeps skills that start alike alike (the discriminator
-    # never leaves chance) wherever the prior's samples from a state agree (halfcheetah)
+    # the prior term's weight rises linearly from 0 over the first this many steps: at full
+    # strength from step 1 it can hold skills that start alike together, each pulled to the
+    # same prior sample, the discriminator at chance (halfcheetah-mix with a reward). Off by
+    # default: on push-t-mix 500 steps raised the in-distribution ratio from 1.37 to 1.55
     prior_warmup: int = Field(default=0, ge=0)
     reward_weight: float = Field(default=0.0, ge=0.0)  # the reward term, R(tau) per step
     reward_fit_steps: int = Field(default=2000, ge=0)  # R(tau) is fitted before training
