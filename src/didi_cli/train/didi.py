@@ -83,10 +83,12 @@ class SkillConfig(Config):
     target is the bank sample (16 prior samples at the same start state) that is near the
     policy's segment and claimed by the skill's discriminator (disc_target); the
     discriminator reads the later states as they are (disc_feature "absolute"), so a skill
-    is where it leads. Over seeds 0-2: every scripted strategy followed by some skill
-    (purity 0.82-0.91), held-out discriminability 0.95-0.96, in-distribution ratio
-    1.29-1.38; the earlier defaults (displacement features, nearest sample alone,
-    prior_weight 50, 8 samples) followed none of them (purity 0.34-0.45). The executed
+    is where it leads. Over seeds 0-2 on one prior: every scripted strategy followed by some
+    skill (purity 0.82-0.91), held-out discriminability 0.95-0.96, in-distribution ratio
+    1.29-1.38 (on another push-t-mix prior 1.37-1.63, on push-f-mix and push-7-mix
+    1.51-1.66: tuning.md, "The other mixtures at the defaults"); the earlier defaults
+    (displacement features, nearest sample alone, prior_weight 50, 8 samples) followed
+    none of them (purity 0.34-0.45). The executed
     action comes from the inverse-dynamics executor (act_by): with the plan's own first
     action the same skills stood still in closed loop (tuning.md, fifth round).
     """
