@@ -88,9 +88,9 @@ class SkillConfig(Config):
     1.29-1.38 (on another push-t-mix prior 1.37-1.63, on push-f-mix and push-7-mix
     1.51-1.66: tuning.md, "The other mixtures at the defaults"); the earlier defaults
     (displacement features, nearest sample alone, prior_weight 50, 8 samples) followed
-    none of them (purity 0.34-0.45). The executed
-    action comes from the inverse-dynamics executor (act_by): with the plan's own first
-    action the same skills stood still in closed loop (tuning.md, fifth round).
+    none of them (purity 0.34-0.45). The executed action comes from the inverse-dynamics
+    executor (act_by): with the plan's own first action the same skills stood still in
+    closed loop (tuning.md, fifth round).
     """
 
     method: Literal["didi", "kmeans-di", "vae-di", "vae-di-fixed", "diffuser", "single"] = "didi"
