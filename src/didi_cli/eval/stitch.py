@@ -30,7 +30,7 @@ from didi_cli.store import Artifact, Store
 
 
 class StitchConfig(Config):
-    episodes: int = Field(default=4, gt=0)  # stitched episodes, one per start state
+    episodes: int = Field(default=16, gt=0)  # stitched episodes, one per start state (4 was noisy)
     reference_episodes: int = Field(default=16, gt=1)  # stand-alone rollouts per skill
     starts: Literal["initial", "any"] = "initial"
     stride: int = Field(default=4, gt=0)
