@@ -122,8 +122,10 @@ def stitch(store: Store, artifact: Artifact, text: str, config: StitchConfig) ->
     reached = [s for ep in episodes for s in ep["stretches"] if s["reached"]]
     jumps = [j["ratio"] for ep in episodes for j in ep["switches"]]
     # what the stitch is for: every stretch its own skill and nothing broke down
-    clean = [not ep["breakdown"] and all(s["matched"] for s in ep["stretches"] if s["reached"])
-             for ep in episodes]  # fmt: skip
+    clean = [
+        not ep["breakdown"] and all(s["matched"] for s in ep["stretches"] if s["reached"])
+        for ep in episodes
+    ]
     metrics = {
         "episodes": float(len(episodes)),
         "stretches_matched": round(float(np.mean([s["matched"] for s in reached])), 6)

@@ -299,11 +299,10 @@ class DIDIObjective:
         state: torch.Tensor,
         z: torch.Tensor,
         bank: torch.Tensor | None,
-        bank_reward: torch.Tensor | None = None,
-        prior_weight: float | None = None,
+        bank_reward: torch.Tensor | None,
+        prior_weight: float,
     ) -> tuple[torch.Tensor, dict[str, torch.Tensor], torch.Tensor]:
         c = self.config
-        prior_weight = c.prior_weight if prior_weight is None else prior_weight
         onehot = F.one_hot(z, c.skills).float()
         segment = self.policy(state, onehot)
         target, weight = self.prior_target(segment, state, bank, bank_reward, z)
@@ -347,7 +346,8 @@ class DIDIObjective:
         s, z, idx = self._batch(self.val_starts, 512)
         bank = self.val_bank[idx] if self.val_bank is not None else None
         rated = self.val_bank_reward[idx] if self.val_bank_reward is not None else None
-        _, parts, segment = self._losses(s, z, bank, rated)
+        # the weight only scales the total, which validation does not report
+        _, parts, segment = self._losses(s, z, bank, rated, self.config.prior_weight)
         acc = (self.disc(segment).argmax(-1) == z).float().mean()
         torch.set_rng_state(state)
         out = {
