@@ -38,7 +38,7 @@ def test_chain_through_pipes_and_python_api(
         "--episodes",
         "1",
         "--set",
-        "max_steps=3",
+        "max_steps=8",
         "--rollouts",
         "--export",
         str(out),
@@ -52,6 +52,8 @@ def test_chain_through_pipes_and_python_api(
         "multimodality",
         "discriminability",
         "in_distribution_ratio",
+        "in_distribution_ratio_actions",
+        "rollout_in_distribution_ratio",  # the episodes' first H = 8 steps, as executed
         "success_rate",
     ):
         assert key in report["metrics"]
@@ -233,8 +235,9 @@ def test_interrupted_run_resumes_to_the_same_weights(
 
     def train_skills(name: str, *extra: str) -> Result:
         args = ("--prior", prior, "--name", name, "--steps", "10", "--seed", "3")
-        # a warm-up longer than the cut: the resumed run must carry on its ramp, not restart it
-        warm = ("--set", "prior_warmup=9")
+        # a warm-up longer than the cut and a falling rate: the resumed run must carry on
+        # both schedules, not restart them
+        warm = ("--set", "prior_warmup=9", "--set", "lr_schedule=cosine")
         return didi("train-skills", *args, *warm, *extra, *TINY_SKILLS)
 
     full = train_skills("full")

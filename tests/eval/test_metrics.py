@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from didi_cli.eval import metrics as M
 
@@ -57,3 +58,18 @@ def test_diversity_is_zero_for_one_behaviour_and_grows_with_spread() -> None:
     assert M.diversity(2 * spread, rng) > 1.5 * M.diversity(spread, rng)
     per_start = np.repeat(spread[None], K, axis=0)  # every skill does the same at a start
     assert M.skill_diversity(per_start, rng) == 0.0
+
+
+def test_in_distribution_says_which_part_of_a_segment_leaves_the_data() -> None:
+    rng = np.random.default_rng(0)
+    walks = np.cumsum(rng.normal(size=(400, 8, 3)), axis=1)  # 2 state and 1 action dims
+    reference, real = walks[:300], walks[300:]
+    std = walks.reshape(-1, 3).std(0)
+    same = M.in_distribution(real, real, reference, std, obs_dim=2)
+    assert same["in_distribution_ratio"] == pytest.approx(1.0)
+    moved = real.copy()
+    moved[..., 2] += 5 * std[2]  # the actions far from any the data takes, the states not
+    scores = M.in_distribution(moved, real, reference, std, obs_dim=2)
+    assert scores["in_distribution_ratio_states"] == pytest.approx(1.0)
+    assert scores["in_distribution_ratio_actions"] > 3
+    assert scores["in_distribution_ratio"] > 1.5

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from types import SimpleNamespace
 
 import pytest
@@ -105,6 +106,16 @@ def test_prior_warmup_ramps_the_prior_weight_by_the_step_it_is_told() -> None:
     assert used == [2.5, 5.0, 7.5, 10.0, 10.0, 5.0]
 
 
+def test_cosine_schedule_sets_the_policys_rate_by_the_step_it_is_told() -> None:
+    obj = objective(prior_target="one-step", lr_schedule="cosine", steps=4, learning_rate=0.1)
+    rates = []
+    for t in (0, 2, 3, 1):  # by t, not by calls: a resumed run carries on its schedule
+        obj.step(t)
+        rates.append(obj.policy_opt.param_groups[0]["lr"])
+    assert rates == pytest.approx([0.1, 0.05, 0.1 * (1 + math.cos(0.75 * math.pi)) / 2, 0.0853553])
+    assert obj.disc_opt.param_groups[0]["lr"] == obj.config.disc_learning_rate
+
+
 def test_discriminator_features_read_what_they_say() -> None:
     from didi_cli.models.skills import disc_features
 
@@ -143,8 +154,6 @@ def test_ddim_target_keeps_the_state_and_moves_the_rest() -> None:
 
 
 def test_early_fraction_is_the_share_of_states_from_the_first_steps() -> None:
-    from types import SimpleNamespace
-
     import numpy as np
 
     from didi_cli.data.episodes import from_episode_list

@@ -169,7 +169,13 @@ def evaluate(
     if "in_distribution" in want:
         out["roughness"] = round(M.roughness(segments[..., : skills.obs_dim], obs_std), 6)
         out["data_roughness"] = round(M.roughness(real[..., : skills.obs_dim], obs_std), 6)
-        _in_distribution(view, windows, segments, real, start_rows, config.stride, rng, out)
+        # both sides start from the same states: the plans and the data's own continuations
+        reference, seg_std = _reference(view, windows, start_rows, rng)
+        generated = segments.reshape(k * m, h, -1)
+        scores = M.in_distribution(
+            generated, real, reference, seg_std, skills.obs_dim, config.stride
+        )
+        out.update({key: round(v, 6) for key, v in scores.items()})
     per_skill: list[dict[str, Any]] = [{"skill": i} for i in range(k)]
     labels = read_eval_labels(dataset.file("data.h5"))
     if "modes" in want and labels is not None:
@@ -191,6 +197,13 @@ def evaluate(
         assert view.env_id is not None
         results = _rollouts(skills, view, starts[:episodes], config, labels, out, per_skill, notes)
         notes["env"] = view.env_id
+        executed = _executed_segments(results, h)
+        if "in_distribution" in want and len(executed):
+            # what the skills do when they act, against the data from the same states
+            scores = M.in_distribution(
+                executed, real[:episodes], reference, seg_std, skills.obs_dim, config.stride
+            )
+            out["rollout_in_distribution_ratio"] = round(scores["in_distribution_ratio"], 6)
     elif planner and config.episodes > 0:
         notes["rollouts"] = "skipped for a planner; --set planner_episodes=N runs them"
     elif "rollouts" in want and episodes > 0 and locomotion_name(view.env_id) is not None:
@@ -198,36 +211,30 @@ def evaluate(
     return Evaluation(out, per_skill, notes, starts, segments, results, real)
 
 
-def _in_distribution(
-    view: DatasetView,
-    seg: Segments,
-    segments: np.ndarray,
-    real: np.ndarray,
-    start_rows: np.ndarray,
-    stride: int,
-    rng: np.random.Generator,
-    out: dict[str, float],
-) -> None:
-    """Mean distance to the nearest reference segment, generated against real.
+def _reference(
+    view: DatasetView, seg: Segments, start_rows: np.ndarray, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """(reference segments, per-column std) for the in-distribution scores.
 
-    Both sides start from the same states: the generated segments and the data's own
-    continuations of those states (``real``). The reference is every training episode
-    that holds none of these start states, so no real continuation is its own neighbour.
+    The reference is every training episode that holds none of the evaluation's start
+    states, so no real continuation of them is its own neighbour.
     """
     ep = view.episodes
     start_episodes = np.searchsorted(ep.episode_starts, start_rows, side="right") - 1
-    reference_ids = np.setdiff1d(view.train_ids, start_episodes)
-    train = seg.subset(reference_ids)
-    std = seg.rows.std(axis=0)
-    ref_idx = rng.permutation(len(train.starts))[:20000]
-    reference = M.segment_features(train.gather(ref_idx), std, stride)
-    own = M.nearest_distance(M.segment_features(real, std, stride), reference)
-    gen = M.nearest_distance(
-        M.segment_features(segments.reshape(-1, *segments.shape[2:]), std, stride), reference
-    )
-    out["in_distribution"] = round(float(gen.mean()), 6)
-    out["data_in_distribution"] = round(float(own.mean()), 6)
-    out["in_distribution_ratio"] = round(float(gen.mean() / max(own.mean(), 1e-9)), 6)
+    train = seg.subset(np.setdiff1d(view.train_ids, start_episodes))
+    return train.gather(rng.permutation(len(train.starts))[:20000]), seg.rows.std(axis=0)
+
+
+def _executed_segments(results: list[Rollouts], horizon: int) -> np.ndarray:
+    """(N, H, D): each closed-loop episode's first H steps (states and the actions taken),
+    shaped like a plan; episodes that ended sooner are left out."""
+    parts = [
+        np.concatenate([r.observations[:, :horizon], r.actions[:, :horizon]], axis=-1)[
+            r.lengths >= horizon
+        ]
+        for r in results
+    ]
+    return np.concatenate(parts)
 
 
 def _modes(

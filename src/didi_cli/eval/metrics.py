@@ -113,6 +113,36 @@ def nearest_distance(query: F, reference: F, chunk: int = 512) -> F:
     return out
 
 
+def in_distribution(
+    generated: npt.NDArray[np.floating],
+    real: npt.NDArray[np.floating],
+    reference: npt.NDArray[np.floating],
+    std: npt.NDArray[np.floating],
+    obs_dim: int,
+    stride: int = 4,
+) -> dict[str, float]:
+    """How far segments (N, H, D) lie from their nearest reference segment, generated
+    against real: the mean distances and their ratio, then the ratio on the states alone
+    and on the actions alone (which part leaves the data)."""
+
+    def mean_distance(segments: npt.NDArray[np.floating], cols: slice) -> float:
+        ref = segment_features(reference[..., cols], std[cols], stride)
+        feats = segment_features(segments[..., cols], std[cols], stride)
+        return float(nearest_distance(feats, ref).mean())
+
+    gen, own = mean_distance(generated, slice(None)), mean_distance(real, slice(None))
+    out = {
+        "in_distribution": gen,
+        "data_in_distribution": own,
+        "in_distribution_ratio": gen / max(own, 1e-9),
+    }
+    for part, cols in (("states", slice(0, obs_dim)), ("actions", slice(obs_dim, None))):
+        out[f"in_distribution_ratio_{part}"] = mean_distance(generated, cols) / max(
+            mean_distance(real, cols), 1e-9
+        )
+    return out
+
+
 def knn_predict(
     train_x: F, train_y: npt.NDArray[np.integer], query: F, k: int = 5
 ) -> npt.NDArray[np.int64]:

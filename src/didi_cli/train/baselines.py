@@ -15,6 +15,7 @@ import torch
 import torch.nn.functional as F
 
 from didi_cli.models.skills import SkillPolicy, displacement_features
+from didi_cli.train.loop import set_learning_rate
 from didi_cli.train.prior import SegmentBatches
 
 
@@ -100,9 +101,12 @@ class ImitationObjective:
         *,
         batch_size: int,
         learning_rate: float,
+        lr_schedule: str,
+        steps: int,
     ) -> None:
         self.policy, self.train, self.val, self.batch_size = policy, train, val, batch_size
         self.optimizer = torch.optim.Adam(policy.parameters(), lr=learning_rate)
+        self.learning_rate, self.lr_schedule, self.steps = learning_rate, lr_schedule, steps
 
     def modules(self) -> dict[str, torch.nn.Module]:
         return {"policy": self.policy}
@@ -122,6 +126,7 @@ class ImitationObjective:
         batches, labels = self.train
         idx = torch.randint(0, len(batches), (self.batch_size,), device=batches.starts.device)
         loss = self._loss(batches, labels, idx)
+        set_learning_rate(self.optimizer, self.learning_rate, self.lr_schedule, t, self.steps)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         self.optimizer.step()

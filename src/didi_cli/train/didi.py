@@ -59,6 +59,7 @@ from didi_cli.train.loop import (
     resolve_device,
     run_dir,
     seed_everything,
+    set_learning_rate,
     train,
 )
 from didi_cli.train.prior import (
@@ -144,6 +145,9 @@ class SkillConfig(Config):
     early_fraction: float = Field(default=0.0, ge=0.0, lt=1.0)
     batch_size: int = Field(default=64, gt=0)
     learning_rate: float = Field(default=1e-3, gt=0.0)  # halves roughness vs 2e-4 (g1)
+    # the policy's rate over the run: "cosine" falls to 0 by the last step, so the policy
+    # settles onto its targets (the discriminator keeps its rate: it must keep up with them)
+    lr_schedule: Literal["constant", "cosine"] = "constant"
     disc_learning_rate: float = Field(default=2e-4, gt=0.0)
     steps: int = Field(default=1500, gt=0)
     val_every: int = Field(default=250, gt=0)
@@ -328,6 +332,7 @@ class DIDIObjective:
         rated = self.bank_reward[idx] if self.bank_reward is not None else None
         ramp = min(1.0, (t + 1) / c.prior_warmup) if c.prior_warmup > 0 else 1.0
         total, parts, segment = self._losses(state, z, bank, rated, ramp * c.prior_weight)
+        set_learning_rate(self.policy_opt, c.learning_rate, c.lr_schedule, t, c.steps)
         self.policy_opt.zero_grad(set_to_none=True)
         total.backward()
         self.policy_opt.step()
@@ -674,6 +679,8 @@ def _imitation_objective(
         val,
         batch_size=config.batch_size,
         learning_rate=config.learning_rate,
+        lr_schedule=config.lr_schedule,
+        steps=config.steps,
     )
 
 

@@ -10,6 +10,7 @@ and is published as an artifact; killing it at any moment leaves the last checkp
 from __future__ import annotations
 
 import csv
+import math
 import os
 import shutil
 import time
@@ -56,6 +57,17 @@ Progress = Callable[[int, int, dict[str, float]], None]
 
 def run_dir(store: Store, kind: str, name: str) -> Path:
     return store.root / ".runs" / f"{kind}-{name}"
+
+
+def set_learning_rate(
+    optimizer: torch.optim.Optimizer, base: float, schedule: str, t: int, steps: int
+) -> None:
+    """Sets the rate for step t (0-based) of ``steps``: ``base`` throughout ("constant"), or
+    falling from ``base`` to 0 along half a cosine ("cosine"). It depends on t alone, so a
+    resumed run continues the schedule."""
+    rate = base if schedule == "constant" else base * 0.5 * (1 + math.cos(math.pi * t / steps))
+    for group in optimizer.param_groups:
+        group["lr"] = rate
 
 
 def seed_everything(seed: int) -> None:
