@@ -229,12 +229,11 @@ def _executed_segments(results: list[Rollouts], horizon: int) -> np.ndarray:
     """(N, H, D): each closed-loop episode's first H steps (states and the actions taken),
     shaped like a plan; episodes that ended sooner are left out."""
     parts = [
-        np.concatenate([r.observations[:, :horizon], r.actions[:, :horizon]], axis=-1)[
-            r.lengths >= horizon
-        ]
+        np.concatenate([r.observations[keep, :horizon], r.actions[keep, :horizon]], axis=-1)
         for r in results
+        if (keep := r.lengths >= horizon).any()
     ]
-    return np.concatenate(parts)
+    return np.concatenate(parts) if parts else np.zeros((0, horizon, 0))
 
 
 def _modes(

@@ -80,31 +80,35 @@ INVERSE_DYNAMICS_FILE = "inverse_dynamics.pt"
 class SkillConfig(Config):
     """Hyperparameters of ``didi train-skills`` (``--set`` keys).
 
-    Defaults are the best of the runs in results/tuning.md (push-t-mix, K = 4). The
+    Defaults are the best of the runs in results/tuning.md (Push mixtures, K = 4). The
     target is the bank sample (16 prior samples at the same start state) that is near the
     policy's segment and claimed by the skill's discriminator (disc_target); the
     discriminator reads the later states as they are (disc_feature "absolute"), so a skill
-    is where it leads. Over seeds 0-2 on one prior: every scripted strategy followed by some
-    skill (purity 0.82-0.91), held-out discriminability 0.95-0.96, in-distribution ratio
-    1.29-1.38 (on another push-t-mix prior 1.37-1.63, on push-f-mix and push-7-mix
-    1.51-1.66: tuning.md, "The other mixtures at the defaults"); the earlier defaults
-    (displacement features, nearest sample alone, prior_weight 50, 8 samples) followed
-    none of them (purity 0.34-0.45). The executed action comes from the inverse-dynamics
-    executor (act_by): with the plan's own first action the same skills stood still in
-    closed loop (tuning.md, fifth round).
+    is where it leads. The policy outputs its states as offsets from the given one
+    (policy_residual) and its rate falls along a cosine (lr_schedule). Over push-t-mix,
+    push-f-mix and push-7-mix at seeds 0-2 (the diversity run's priors): every scripted
+    strategy followed by some skill in 8 of 9 runs (the ninth 3 of 4), held-out
+    discriminability 0.93-0.99, in-distribution ratio 1.35-1.47 (tuning.md, seventh round;
+    the earlier defaults, absolute outputs at a constant rate and prior_weight 150, left
+    the data at 1.51-1.66). The executed action comes from the inverse-dynamics executor
+    (act_by): with the plan's own first action the skills stood still in closed loop
+    (tuning.md, fifth round).
     """
 
     method: Literal["didi", "kmeans-di", "vae-di", "vae-di-fixed", "diffuser", "single"] = "didi"
     skills: int = Field(default=4, ge=1)
     channels: int = Field(default=32, gt=0)
     dim_mults: tuple[int, ...] = (1, 2, 4)
-    policy_residual: bool = False  # later states as offsets from the given one
+    # later states as offsets from the given one: the plans start at the agent, not at the
+    # skill's place some 25-40 px off it (tuning.md, "Seventh round")
+    policy_residual: bool = True
     diversity_weight: float = Field(default=1.0, ge=0.0)
-    prior_weight: float = Field(default=150.0, ge=0.0)
+    prior_weight: float = Field(default=100.0, ge=0.0)
     # the prior term's weight rises linearly from 0 over the first this many steps: at full
     # strength from step 1 it can hold skills that start alike together, each pulled to the
     # same prior sample, the discriminator at chance (halfcheetah-mix with a reward). Off by
     # default: on push-t-mix 500 steps raised the in-distribution ratio from 1.37 to 1.55
+    # (at the earlier defaults, before the residual policy)
     prior_warmup: int = Field(default=0, ge=0)
     reward_weight: float = Field(default=0.0, ge=0.0)  # the reward term, R(tau) per step
     reward_fit_steps: int = Field(default=2000, ge=0)  # R(tau) is fitted before training
@@ -147,7 +151,7 @@ class SkillConfig(Config):
     learning_rate: float = Field(default=1e-3, gt=0.0)  # halves roughness vs 2e-4 (g1)
     # the policy's rate over the run: "cosine" falls to 0 by the last step, so the policy
     # settles onto its targets (the discriminator keeps its rate: it must keep up with them)
-    lr_schedule: Literal["constant", "cosine"] = "constant"
+    lr_schedule: Literal["constant", "cosine"] = "cosine"
     disc_learning_rate: float = Field(default=2e-4, gt=0.0)
     steps: int = Field(default=1500, gt=0)
     val_every: int = Field(default=250, gt=0)
