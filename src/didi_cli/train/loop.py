@@ -63,8 +63,9 @@ def set_learning_rate(
     optimizer: torch.optim.Optimizer, base: float, schedule: str, t: int, steps: int
 ) -> None:
     """Sets the rate for step t (0-based) of ``steps``: ``base`` throughout ("constant"), or
-    falling from ``base`` to 0 along half a cosine ("cosine"). It depends on t alone, so a
-    resumed run continues the schedule."""
+    falling from ``base`` to 0 along half a cosine ("cosine"). It depends on t and steps
+    alone, so a resumed run continues the schedule (one resumed with more steps stretches
+    it from there)."""
     rate = base if schedule == "constant" else base * 0.5 * (1 + math.cos(math.pi * t / steps))
     for group in optimizer.param_groups:
         group["lr"] = rate
