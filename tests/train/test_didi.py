@@ -112,7 +112,8 @@ def test_cosine_schedule_sets_the_policys_rate_by_the_step_it_is_told() -> None:
     for t in (0, 2, 3, 1):  # by t, not by calls: a resumed run carries on its schedule
         obj.step(t)
         rates.append(obj.policy_opt.param_groups[0]["lr"])
-    assert rates == pytest.approx([0.1, 0.05, 0.1 * (1 + math.cos(0.75 * math.pi)) / 2, 0.0853553])
+    falling = [0.1 * (1 + math.cos(math.pi * t / 4)) / 2 for t in (0, 2, 3, 1)]
+    assert rates == pytest.approx(falling) and falling[:2] == pytest.approx([0.1, 0.05])
     assert obj.disc_opt.param_groups[0]["lr"] == obj.config.disc_learning_rate
 
 

@@ -125,21 +125,24 @@ def in_distribution(
     against real: the mean distances and their ratio, then the ratio on the states alone
     and on the actions alone (which part leaves the data)."""
 
-    def mean_distance(segments: npt.NDArray[np.floating], cols: slice) -> float:
+    def distances(cols: slice) -> tuple[float, float]:
+        """(generated, real) mean distance on these columns, one reference per part."""
         ref = segment_features(reference[..., cols], std[cols], stride)
-        feats = segment_features(segments[..., cols], std[cols], stride)
-        return float(nearest_distance(feats, ref).mean())
+        gen, own = (
+            float(nearest_distance(segment_features(x[..., cols], std[cols], stride), ref).mean())
+            for x in (generated, real)
+        )
+        return gen, own
 
-    gen, own = mean_distance(generated, slice(None)), mean_distance(real, slice(None))
+    gen, own = distances(slice(None))
     out = {
         "in_distribution": gen,
         "data_in_distribution": own,
         "in_distribution_ratio": gen / max(own, 1e-9),
     }
     for part, cols in (("states", slice(0, obs_dim)), ("actions", slice(obs_dim, None))):
-        out[f"in_distribution_ratio_{part}"] = mean_distance(generated, cols) / max(
-            mean_distance(real, cols), 1e-9
-        )
+        gen, own = distances(cols)
+        out[f"in_distribution_ratio_{part}"] = gen / max(own, 1e-9)
     return out
 
 
