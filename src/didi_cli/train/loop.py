@@ -4,17 +4,21 @@ An objective owns its modules and optimisers and supplies ``step(t) -> metrics``
 steps already taken, so a schedule resumes where it stopped); the loop
 owns everything else. A run lives in ``<store>/.runs/<kind>-<name>/`` until it finishes
 and is published as an artifact; killing it at any moment leaves the last checkpoint
-(written aside, then renamed) and never touches a published artifact.
+(written aside, then renamed) and never touches a published artifact. One process at a
+time holds a run (``<kind>-<name>.lock`` beside it): a second one would delete or
+overwrite the first's checkpoint.
 """
 
 from __future__ import annotations
 
 import csv
+import fcntl
 import math
 import os
 import shutil
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -90,67 +94,92 @@ def train(
     progress: Progress | None = None,
 ) -> RunResult:
     """Runs ``objective`` to ``steps`` total steps, resuming from ``directory`` if asked."""
-    ckpt_path = directory / CHECKPOINT
-    start = 0
-    if ckpt_path.exists() and not (resume or fresh):
-        raise UsageError(
-            f"an unfinished run is waiting in {directory}",
-            hint="add --resume to continue it, or --fresh to discard it and start over",
-        )
-    if resume:
-        if not ckpt_path.exists():
-            raise UsageError(f"nothing to resume in {directory}", hint="run without --resume")
-        start = _load_checkpoint(objective, ckpt_path, config)
-        _truncate_metrics(directory / METRICS, start)
-    else:
-        shutil.rmtree(directory, ignore_errors=True)
-    directory.mkdir(parents=True, exist_ok=True)
-    began = time.monotonic()
-    final: dict[str, float] = {}
-    step = start
-    board = _tensorboard(directory / "tensorboard")
-    with (directory / METRICS).open("a", newline="") as handle:
-        writer = csv.writer(handle)
-        if start == 0:
-            writer.writerow(["step", "name", "value"])
+    with _exclusive(directory):
+        ckpt_path = directory / CHECKPOINT
+        start = 0
+        if ckpt_path.exists() and not (resume or fresh):
+            raise UsageError(
+                f"an unfinished run is waiting in {directory}",
+                hint="add --resume to continue it, or --fresh to discard it and start over",
+            )
+        if resume:
+            if not ckpt_path.exists():
+                raise UsageError(f"nothing to resume in {directory}", hint="run without --resume")
+            start = _load_checkpoint(objective, ckpt_path, config)
+            _truncate_metrics(directory / METRICS, start)
+        else:
+            shutil.rmtree(directory, ignore_errors=True)
+        directory.mkdir(parents=True, exist_ok=True)
+        began = time.monotonic()
+        final: dict[str, float] = {}
+        step = start
+        board = _tensorboard(directory / "tensorboard")
+        with (directory / METRICS).open("a", newline="") as handle:
+            writer = csv.writer(handle)
+            if start == 0:
+                writer.writerow(["step", "name", "value"])
 
-        def log(values: dict[str, float]) -> None:
-            writer.writerows([step, k, f"{v:.6g}"] for k, v in values.items())
-            if board is not None:
-                for k, v in values.items():
-                    board.add_scalar(k, v, step)
+            def log(values: dict[str, float]) -> None:
+                writer.writerows([step, k, f"{v:.6g}"] for k, v in values.items())
+                if board is not None:
+                    for k, v in values.items():
+                        board.add_scalar(k, v, step)
 
-        _set_mode(objective, train=True)
+            _set_mode(objective, train=True)
+            try:
+                while step < steps:
+                    metrics = objective.step(step)
+                    step += 1
+                    final.update(metrics)
+                    if step % log_every == 0 or step == steps:
+                        log(metrics)
+                    if step % val_every == 0 or step == steps:
+                        _set_mode(objective, train=False)
+                        with torch.no_grad():
+                            val = objective.validate()
+                        _set_mode(objective, train=True)
+                        final.update(val)
+                        log(val)
+                    if step % checkpoint_every == 0 and step < steps:
+                        handle.flush()
+                        _save_checkpoint(objective, ckpt_path, step, config)
+                    if progress:
+                        progress(step, steps, final)
+            except KeyboardInterrupt:
+                handle.flush()
+                _save_checkpoint(objective, ckpt_path, step, config)
+                raise Interrupted(
+                    f"interrupted at step {step} of {steps}",
+                    hint="run the same command with --resume to continue",
+                ) from None
+        if board is not None:
+            board.close()
+        _set_mode(objective, train=False)
+        return RunResult(directory, step, final, start, time.monotonic() - began)
+
+
+@contextmanager
+def _exclusive(directory: Path) -> Iterator[None]:
+    """Holds the run's lock file while it trains; a usage error if another process does."""
+    directory.parent.mkdir(parents=True, exist_ok=True)
+    with directory.with_name(directory.name + ".lock").open("a+") as handle:
         try:
-            while step < steps:
-                metrics = objective.step(step)
-                step += 1
-                final.update(metrics)
-                if step % log_every == 0 or step == steps:
-                    log(metrics)
-                if step % val_every == 0 or step == steps:
-                    _set_mode(objective, train=False)
-                    with torch.no_grad():
-                        val = objective.validate()
-                    _set_mode(objective, train=True)
-                    final.update(val)
-                    log(val)
-                if step % checkpoint_every == 0 and step < steps:
-                    handle.flush()
-                    _save_checkpoint(objective, ckpt_path, step, config)
-                if progress:
-                    progress(step, steps, final)
-        except KeyboardInterrupt:
-            handle.flush()
-            _save_checkpoint(objective, ckpt_path, step, config)
-            raise Interrupted(
-                f"interrupted at step {step} of {steps}",
-                hint="run the same command with --resume to continue",
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            handle.seek(0)
+            holder = handle.read().strip()
+            raise UsageError(
+                f"another didi process{f' (pid {holder})' if holder else ''} is training"
+                f" the run in {directory}",
+                hint="wait for it to finish or stop it, or train under another --name",
             ) from None
-    if board is not None:
-        board.close()
-    _set_mode(objective, train=False)
-    return RunResult(directory, step, final, start, time.monotonic() - began)
+        handle.truncate(0)
+        handle.write(str(os.getpid()))
+        handle.flush()
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
 
 
 def _set_mode(objective: Objective, *, train: bool) -> None:
