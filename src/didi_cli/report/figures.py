@@ -19,10 +19,14 @@ def skills_figure(
     labels: list[str] | None = None,
     title: str = "",
 ) -> Path:
-    """One column per skill. Top row: the generated segments (one forward pass from each
-    start state); bottom row, when given: closed-loop rollouts. Push: agent path (thin)
-    and block path (thick) on the 512x512 workspace, the first start pose in green and
-    where it ended in grey; other domains: the first two state dimensions."""
+    """One column per skill. With two or more skills the top row holds one start state per
+    panel with every skill's segment from it in that skill's colour: where the starts are
+    spread over the workspace (human demonstrations), the panels of all starts overlaid
+    look alike even when the skills part at each start. Then, per skill, the generated
+    segments (one forward pass from each start state) and, when given, closed-loop
+    rollouts. Push: agent path (thin) and block path (thick) on the 512x512 workspace, the
+    first start pose in green and where it ended in grey; other domains: the first two
+    state dimensions."""
     from didi_cli.envs import locomotion_name
 
     if rollouts and env_id is not None and locomotion_name(env_id) is not None:
@@ -33,13 +37,35 @@ def skills_figure(
     import matplotlib.pyplot as plt
 
     k = segments.shape[0]
-    rows = 2 if rollouts else 1
+    shared = k > 1
+    rows = 1 + int(shared) + int(bool(rollouts))
     fig, axes = plt.subplots(
         rows, k, figsize=(3.0 * k, 3.3 * rows), squeeze=False, layout="constrained"
     )
     from didi_cli.envs import push_shape
 
     shape = push_shape(env_id)
+    if shared:
+        for j, ax in enumerate(axes[0]):
+            if j >= segments.shape[1]:
+                ax.axis("off")
+                continue
+            for i in range(k):
+                colour = plt.get_cmap("tab10")(i % 10)
+                # the start pose once; the skills' paths say where each one goes
+                _draw_paths(ax, [segments[i, j]], colour, shape, poses=("start",)[: int(i == 0)])
+                if shape is not None:  # what the skill does from here: the agent's path
+                    ax.plot(segments[i, j, :, 0], segments[i, j, :, 1], color=colour, lw=1.6)
+            if shape is not None:
+                ax.plot(*segments[0, j, 0, :2], "o", color="k", ms=4)
+            if shape is not None:  # zoomed on the plans: they span tens of pixels
+                pts = segments[:, j].reshape(-1, segments.shape[-1])
+                xy = np.concatenate([pts[:, 0:2], pts[:, 2:4]])
+                centre = (xy.min(0) + xy.max(0)) / 2
+                half = max(np.ptp(xy, axis=0).max() / 2 + 40, 80)
+                ax.set_xlim(centre[0] - half, centre[0] + half)
+                ax.set_ylim(centre[1] + half, centre[1] - half)
+            ax.set_title(f"start {j}: every skill's plan", fontsize=8)
     for i in range(k):
         colour = plt.get_cmap("tab10")(i % 10)
         panels = [("plans", list(segments[i]))]
@@ -48,7 +74,7 @@ def skills_figure(
             panels.append(
                 ("rollouts", [r.observations[j, : r.lengths[j] + 1] for j in range(len(r.lengths))])
             )
-        for row, (kind, paths) in enumerate(panels):
+        for row, (kind, paths) in enumerate(panels, start=int(shared)):
             ax = axes[row][i]
             _draw_paths(ax, paths, colour, shape)
             name = labels[i] if labels else f"skill {i}"
@@ -124,7 +150,12 @@ def skills_grid(
 
 
 def _draw_paths(
-    ax: Any, paths: list[npt.NDArray[np.floating]], colour: Any, shape: str | None
+    ax: Any,
+    paths: list[npt.NDArray[np.floating]],
+    colour: Any,
+    shape: str | None,
+    *,
+    poses: tuple[str, ...] = ("start", "end"),
 ) -> None:
     from matplotlib.patches import Polygon
 
@@ -137,7 +168,8 @@ def _draw_paths(
     if shape is not None:
         from didi_cli.envs.shapes import outline_world
 
-        for pose, face in ((paths[0][0], "#7bc47f"), (paths[0][-1], "#9a9a9a")):
+        drawn = {"start": (paths[0][0], "#7bc47f"), "end": (paths[0][-1], "#9a9a9a")}
+        for pose, face in (drawn[p] for p in poses):
             ax.add_patch(
                 Polygon(
                     outline_world(shape, pose[2:5]), closed=True, fc=face, ec="k", lw=0.5, alpha=0.5
