@@ -121,7 +121,7 @@ class DiffuserPlanner(Behaviour):
         b, p = o.shape[0], c.plans
         z = self.skill_vectors(skill, b).repeat_interleave(p, dim=0)
         state = prior.normalizer.normalize_leading(o).repeat_interleave(p, dim=0)
-        x = torch.randn(b * p, self.horizon, self.obs_dim + self.act_dim, device=self.device)
+        x = prior.pure_noise(state)
         levels = torch.linspace(prior.num_steps - 1, 0, c.steps + 1).round().long()
         for k in range(c.steps):
             n = torch.full((b * p,), int(levels[k]), device=self.device)

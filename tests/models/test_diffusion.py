@@ -38,3 +38,33 @@ def test_training_lowers_the_loss_on_structured_data() -> None:
         opt.step()
     torch.manual_seed(1)
     assert prior.loss(data).item() < 0.5 * first
+
+
+def _silent(prior: DiffusionPrior) -> DiffusionPrior:
+    """The prior with a denoiser that writes 0 (its x0 estimate: 'nothing added')."""
+    for p in prior.denoiser.parameters():
+        p.data.zero_()
+    return prior
+
+
+def test_offsets_prior_writes_the_state_where_its_denoiser_writes_nothing() -> None:
+    torch.manual_seed(0)
+    state = torch.rand(4, 3) * 2 - 1
+    offsets = _silent(DiffusionPrior(3, 2, TINY.model_copy(update={"condition": "offsets"})))
+    sample = offsets.sample(state, 4)
+    assert torch.allclose(sample[:, :, :3], state[:, None].expand(-1, 8, -1), atol=1e-6)
+    assert torch.allclose(sample[:, :, 3:], torch.zeros(4, 8, 2), atol=1e-6)
+    inpaint = _silent(DiffusionPrior(3, 2, TINY))
+    assert torch.allclose(inpaint.sample(state, 4)[:, 1:], torch.zeros(4, 7, 5), atol=1e-6)
+
+
+def test_offsets_prior_reads_the_state_beyond_row_zero() -> None:
+    """Row 0 of the diffusion variable is 0 for every state, so the state must reach the
+    denoiser through its conditioning: two states, same noise, different estimates."""
+    torch.manual_seed(0)
+    prior = DiffusionPrior(3, 2, TINY.model_copy(update={"condition": "offsets"}))
+    a, b = torch.zeros(1, 3), torch.full((1, 3), 0.5)
+    noise, n = torch.randn(1, 8, 5), torch.full((1,), 5)
+    rel_a = prior.predict_x0(prior.anchor(a) + noise, n, a) - prior.anchor(a)
+    rel_b = prior.predict_x0(prior.anchor(b) + noise, n, b) - prior.anchor(b)
+    assert not torch.allclose(rel_a[:, 1:], rel_b[:, 1:], atol=1e-4)

@@ -15,11 +15,13 @@ from didi_cli.train.didi import DIDIObjective, SkillConfig
 OBS, ACT, H = 5, 2, 8
 
 
-def objective(**settings: object) -> DIDIObjective:
+def objective(condition: str = "inpaint", **settings: object) -> DIDIObjective:
     torch.manual_seed(0)
-    prior = DiffusionPrior(
-        OBS, ACT, PriorConfig(horizon=H, channels=8, dim_mults=(1, 2), diffusion_steps=10)
-    ).requires_grad_(False)
+    tiny = PriorConfig.model_validate(
+        {"horizon": H, "channels": 8, "dim_mults": (1, 2), "diffusion_steps": 10}
+        | {"condition": condition}
+    )
+    prior = DiffusionPrior(OBS, ACT, tiny).requires_grad_(False)
     config = SkillConfig.model_validate(
         {"skills": 3, "channels": 8, "dim_mults": (1, 2), **settings}
     )
@@ -29,9 +31,10 @@ def objective(**settings: object) -> DIDIObjective:
     return DIDIObjective(prior, policy, disc, None, starts, starts[:6], None, config)
 
 
-def test_nearest_sample_bank_is_drawn_once_per_seed_from_the_given_starts() -> None:
+@pytest.mark.parametrize("condition", ["inpaint", "offsets"])
+def test_nearest_sample_bank_is_drawn_once_per_seed_from_the_given_starts(condition: str) -> None:
     settings = {"prior_target": "nearest-sample", "bank_states": 4, "bank_samples": 3}
-    first, again = objective(**settings), objective(**settings)
+    first, again = objective(condition, **settings), objective(condition, **settings)
     assert first.bank is not None and first.bank.shape == (4, 3, H, OBS + ACT)
     torch.testing.assert_close(first.bank, again.bank)
     torch.testing.assert_close(first.starts, again.starts)
@@ -144,8 +147,9 @@ def test_reward_model_reads_the_first_state_and_the_actions_only() -> None:
     assert not torch.allclose(reward(segment), reward(moved))
 
 
-def test_ddim_target_keeps_the_state_and_moves_the_rest() -> None:
-    obj = objective(prior_target="ddim", target_steps=2)
+@pytest.mark.parametrize("condition", ["inpaint", "offsets"])
+def test_ddim_target_keeps_the_state_and_moves_the_rest(condition: str) -> None:
+    obj = objective(condition, prior_target="ddim", target_steps=2)
     assert obj.bank is None
     state = obj.starts[:4]
     segment = torch.randn(4, H, OBS + ACT)

@@ -3,6 +3,16 @@
 Segments are normalised (B, H, D) tensors with D = obs_dim + act_dim, rows
 [observation, action]. The current state is in-painted into the first observation slot
 of every noisy and every denoised segment (Diffuser-style conditioning).
+
+``condition = "offsets"`` diffuses the states as offsets from the given state,
+y = x - anchor(s) with anchor(s) the state in every row's state columns (0 in the action
+columns), and gives the denoiser s through its conditioning vector as well. A
+convolutional denoiser that sees s in row 0 only (``"inpaint"``, the default) has to copy
+it to every other row, and a block nobody touches drifts in its samples; as an offset
+"stays put" is 0 (push-t-mix: drift 34 -> 15 px where the data's is 12, results/tuning.md,
+eighth round). Every method takes and returns segments as they are (x), so callers do
+not see the change. Not the default: DIDI's defaults were tuned on the in-painting prior,
+and on this one they leave its skills alike (same round).
 """
 
 from __future__ import annotations
@@ -32,6 +42,7 @@ class PriorConfig(Config):
     dim_mults: tuple[int, ...] = (1, 2, 4)
     diffusion_steps: int = Field(default=100, gt=1)
     predict: Literal["x0", "epsilon"] = "x0"
+    condition: Literal["inpaint", "offsets"] = "inpaint"  # see the module docstring
     ema_decay: float = Field(default=0.995, ge=0.0, lt=1.0)
     batch_size: int = Field(default=128, gt=0)
     learning_rate: float = Field(default=1e-3, gt=0.0)  # val loss 0.0080 vs 0.0089 at 2e-4
@@ -73,6 +84,11 @@ class DiffusionPrior(nn.Module):
             channels=config.channels,
             dim_mults=config.dim_mults,
         )
+        self.state_embedding = (
+            nn.Sequential(nn.Linear(obs_dim, emb * 4), nn.Mish(), nn.Linear(emb * 4, emb))
+            if config.condition == "offsets"
+            else None
+        )
         self.normalizer = Normalizer(dim)
         self.register_buffer("alphas_cumprod", cosine_alphas_cumprod(config.diffusion_steps))
 
@@ -89,26 +105,49 @@ class DiffusionPrior(nn.Module):
     def _abar(self, n: torch.Tensor) -> torch.Tensor:
         return self.alphas_cumprod[n][:, None, None]
 
+    def anchor(self, state: torch.Tensor) -> torch.Tensor:
+        """(B, obs_dim) -> (B, 1, D): what the diffusion variable is measured from (offsets:
+        the state in the state columns; inpaint: 0)."""
+        out = state.new_zeros(state.shape[0], 1, self.obs_dim + self.act_dim)
+        if self.state_embedding is not None:
+            out[:, 0, : self.obs_dim] = state
+        return out
+
+    def pure_noise(self, state: torch.Tensor) -> torch.Tensor:
+        """A segment at the last noise level for normalised states (B, obs_dim)."""
+        shape = (state.shape[0], self.config.horizon, self.obs_dim + self.act_dim)
+        return self.anchor(state) + torch.randn(shape, device=state.device)
+
+    def _cond(self, n: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+        cond = self.time_embedding(n)
+        if self.state_embedding is not None:
+            cond = cond + self.state_embedding(state)
+        return cond
+
     def q_sample(self, x0: torch.Tensor, n: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
-        abar = self._abar(n)
-        return abar.sqrt() * x0 + (1 - abar).sqrt() * noise
+        """Noised segment at levels n; x0's row 0 holds its state (the anchor)."""
+        abar, anchor = self._abar(n), self.anchor(x0[:, 0, : self.obs_dim])
+        return anchor + abar.sqrt() * (x0 - anchor) + (1 - abar).sqrt() * noise
 
     def predict_x0(self, x_n: torch.Tensor, n: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
         """The denoised segment for noisy x_n at per-sample levels n (B,), state in-painted."""
-        x_n = self.inpaint(x_n, state)
-        out = self.denoiser(x_n, self.time_embedding(n))
+        anchor = self.anchor(state)
+        y_n = self.inpaint(x_n, state) - anchor
+        out = self.denoiser(y_n, self._cond(n, state))
         if self.config.predict == "epsilon":
             abar = self._abar(n)
-            out = (x_n - (1 - abar).sqrt() * out) / abar.sqrt()
-        return self.inpaint(out, state)
+            out = (y_n - (1 - abar).sqrt() * out) / abar.sqrt()
+        return self.inpaint(anchor + out, state)
 
     def loss(self, x0: torch.Tensor) -> torch.Tensor:
         """DDPM loss on clean normalised segments (B, H, D); the in-painted slot is excluded."""
         n = torch.randint(0, self.num_steps, (x0.shape[0],), device=x0.device)
         noise = torch.randn_like(x0)
         state = x0[:, 0, : self.obs_dim]
-        x_n = self.inpaint(self.q_sample(x0, n, noise), state)
-        out = self.denoiser(x_n, self.time_embedding(n))
+        anchor = self.anchor(state)
+        y_n = self.inpaint(self.q_sample(x0, n, noise), state) - anchor
+        out = self.denoiser(y_n, self._cond(n, state))
+        x0 = x0 - anchor  # the x0 target as the denoiser writes it
         target = x0 if self.config.predict == "x0" else noise
         mask = torch.ones_like(x0)
         mask[:, 0, : self.obs_dim] = 0
@@ -122,9 +161,11 @@ class DiffusionPrior(nn.Module):
         The x0 estimate is clamped to the normalised range and has the state in-painted.
         """
         x0 = self.predict_x0(x, n, state).clamp(-1, 1)
+        anchor = self.anchor(state)
         abar, abar_next = self._abar(n), self._abar(nxt)
-        eps = (x - abar.sqrt() * x0) / (1 - abar).sqrt().clamp(min=1e-6)
-        return abar_next.sqrt() * x0 + (1 - abar_next).sqrt() * eps, self.inpaint(x0, state)
+        eps = (x - anchor - abar.sqrt() * (x0 - anchor)) / (1 - abar).sqrt().clamp(min=1e-6)
+        x_next = anchor + abar_next.sqrt() * (x0 - anchor) + (1 - abar_next).sqrt() * eps
+        return x_next, self.inpaint(x0, state)
 
     def denoise(
         self, x_n: torch.Tensor, n: torch.Tensor, state: torch.Tensor, steps: int
@@ -143,7 +184,6 @@ class DiffusionPrior(nn.Module):
     @torch.no_grad()
     def sample(self, state: torch.Tensor, steps: int | None = None) -> torch.Tensor:
         """Segments (B, H, D) from pure noise for normalised states (B, obs_dim)."""
-        shape = (state.shape[0], self.config.horizon, self.obs_dim + self.act_dim)
-        x = torch.randn(shape, device=state.device)
+        x = self.pure_noise(state)
         n = torch.full((state.shape[0],), self.num_steps - 1, device=state.device)
         return self.denoise(x, n, state, steps or self.config.sample_steps)

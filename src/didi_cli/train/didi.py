@@ -287,7 +287,7 @@ class DIDIObjective:
         x_n = prior.q_sample(segment.detach(), n, noise)
         # any random start is drawn per sample: pure noise at the last level
         fresh = torch.rand(b, device=segment.device) < c.random_start_prob
-        x_n = torch.where(fresh[:, None, None], noise, x_n)
+        x_n = torch.where(fresh[:, None, None], prior.anchor(state) + noise, x_n)
         n = torch.where(fresh, torch.full_like(n, big_n - 1), n)
         with torch.no_grad():
             if c.prior_target == "ddim":
