@@ -24,9 +24,9 @@ def skills_figure(
     spread over the workspace (human demonstrations), the panels of all starts overlaid
     look alike even when the skills part at each start. Then, per skill, the generated
     segments (one forward pass from each start state) and, when given, closed-loop
-    rollouts. Push: agent path (thin) and block path (thick) on the 512x512 workspace, the
-    first start pose in green and where it ended in grey; other domains: the first two
-    state dimensions."""
+    rollouts. Push: agent path (thin; bold in the top row, with its start as a dot) and
+    block path (thick) on the 512x512 workspace, the first start pose in green and where
+    it ended in grey; other domains: the first two state dimensions."""
     from didi_cli.envs import locomotion_name
 
     if rollouts and env_id is not None and locomotion_name(env_id) is not None:
@@ -56,9 +56,8 @@ def skills_figure(
                 _draw_paths(ax, [segments[i, j]], colour, shape, poses=("start",)[: int(i == 0)])
                 if shape is not None:  # what the skill does from here: the agent's path
                     ax.plot(segments[i, j, :, 0], segments[i, j, :, 1], color=colour, lw=1.6)
-            if shape is not None:
+            if shape is not None:  # the agent's start, zoomed on the plans
                 ax.plot(*segments[0, j, 0, :2], "o", color="k", ms=4)
-            if shape is not None:  # zoomed on the plans: they span tens of pixels
                 pts = segments[:, j].reshape(-1, segments.shape[-1])
                 xy = np.concatenate([pts[:, 0:2], pts[:, 2:4]])
                 centre = (xy.min(0) + xy.max(0)) / 2
