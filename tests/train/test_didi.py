@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from types import SimpleNamespace
+from typing import Literal
 
 import pytest
 import torch
@@ -15,11 +16,13 @@ from didi_cli.train.didi import DIDIObjective, SkillConfig
 OBS, ACT, H = 5, 2, 8
 
 
-def objective(condition: str = "inpaint", **settings: object) -> DIDIObjective:
+Condition = Literal["inpaint", "offsets"]
+
+
+def objective(condition: Condition = "inpaint", **settings: object) -> DIDIObjective:
     torch.manual_seed(0)
-    tiny = PriorConfig.model_validate(
-        {"horizon": H, "channels": 8, "dim_mults": (1, 2), "diffusion_steps": 10}
-        | {"condition": condition}
+    tiny = PriorConfig(
+        horizon=H, channels=8, dim_mults=(1, 2), diffusion_steps=10, condition=condition
     )
     prior = DiffusionPrior(OBS, ACT, tiny).requires_grad_(False)
     config = SkillConfig.model_validate(
@@ -32,7 +35,9 @@ def objective(condition: str = "inpaint", **settings: object) -> DIDIObjective:
 
 
 @pytest.mark.parametrize("condition", ["inpaint", "offsets"])
-def test_nearest_sample_bank_is_drawn_once_per_seed_from_the_given_starts(condition: str) -> None:
+def test_nearest_sample_bank_is_drawn_once_per_seed_from_the_given_starts(
+    condition: Condition,
+) -> None:
     settings = {"prior_target": "nearest-sample", "bank_states": 4, "bank_samples": 3}
     first, again = objective(condition, **settings), objective(condition, **settings)
     assert first.bank is not None and first.bank.shape == (4, 3, H, OBS + ACT)
@@ -148,7 +153,7 @@ def test_reward_model_reads_the_first_state_and_the_actions_only() -> None:
 
 
 @pytest.mark.parametrize("condition", ["inpaint", "offsets"])
-def test_ddim_target_keeps_the_state_and_moves_the_rest(condition: str) -> None:
+def test_ddim_target_keeps_the_state_and_moves_the_rest(condition: Condition) -> None:
     obj = objective(condition, prior_target="ddim", target_steps=2)
     assert obj.bank is None
     state = obj.starts[:4]

@@ -37,7 +37,7 @@ class _Tiny:
         return {}
 
 
-def _run(directory: Path, **kwargs: bool) -> int:
+def _run(directory: Path, *, resume: bool = False, fresh: bool = False) -> int:
     result = train(
         _Tiny(),
         directory=directory,
@@ -45,8 +45,8 @@ def _run(directory: Path, **kwargs: bool) -> int:
         steps=4,
         checkpoint_every=2,
         val_every=2,
-        resume=kwargs.get("resume", False),
-        fresh=kwargs.get("fresh", False),
+        resume=resume,
+        fresh=fresh,
     )
     return result.steps
 

@@ -53,7 +53,8 @@ def skills_figure(
             for i in range(k):
                 colour = plt.get_cmap("tab10")(i % 10)
                 # the start pose once; the skills' paths say where each one goes
-                _draw_paths(ax, [segments[i, j]], colour, shape, poses=("start",)[: int(i == 0)])
+                poses = ("start",) if i == 0 else ()
+                _draw_paths(ax, [segments[i, j]], colour, shape, poses=poses)
                 if shape is not None:  # what the skill does from here: the agent's path
                     ax.plot(segments[i, j, :, 0], segments[i, j, :, 1], color=colour, lw=1.6)
             if shape is not None:  # the agent's start, zoomed on the plans
