@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import fcntl
 import math
 from collections.abc import Callable
 from pathlib import Path
@@ -275,6 +276,37 @@ def test_interrupted_run_resumes_to_the_same_weights(
     curve_cut = read_metrics(st.resolve("skills/cut").file("metrics.csv"))
     assert curve_full == curve_cut  # the curve continues, neither restarts nor repeats
     assert st.resolve("skills/cut").manifest.metrics["steps"] == 10
+
+
+def test_a_run_stays_held_until_it_is_published(
+    didi: Didi, store: Path, prior: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from didi_cli.train import didi as didi_training
+
+    lock = store / ".runs" / "skills-held.lock"
+    seen: dict[str, bool] = {}
+    original = didi_training.publish
+
+    def publish_while_probing(*args: object, **kwargs: object) -> object:
+        with lock.open("a+") as probe:  # another process's view of the lock
+            try:
+                fcntl.flock(probe, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                seen["held"] = False
+                fcntl.flock(probe, fcntl.LOCK_UN)
+            except BlockingIOError:
+                seen["held"] = True
+        return original(*args, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(didi_training, "publish", publish_while_probing)
+    args = ("train-skills", "--prior", prior, "--name", "held", "--steps", "2", *TINY_SKILLS)
+    assert didi(*args).code == 0
+    assert seen == {"held": True}  # the inverse-dynamics fit and the publish are inside it
+    with lock.open("a+") as other:
+        fcntl.flock(other, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        refused = didi(*args, "--fresh")
+        fcntl.flock(other, fcntl.LOCK_UN)
+    assert refused.code == 2 and "another didi process" in refused.stderr
+    assert len(Store(store).versions("skills", "held")) == 1  # nothing more published
 
 
 def test_reward_term_trains_a_reward_model(didi: Didi, store: Path, prior: str) -> None:

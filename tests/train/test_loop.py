@@ -10,7 +10,7 @@ import torch
 from torch import nn
 
 from didi_cli.errors import UsageError
-from didi_cli.train.loop import train
+from didi_cli.train.loop import hold_run, train
 
 
 class _Tiny:
@@ -38,16 +38,17 @@ class _Tiny:
 
 
 def _run(directory: Path, *, resume: bool = False, fresh: bool = False) -> int:
-    result = train(
-        _Tiny(),
-        directory=directory,
-        config={},
-        steps=4,
-        checkpoint_every=2,
-        val_every=2,
-        resume=resume,
-        fresh=fresh,
-    )
+    with hold_run(directory):
+        result = train(
+            _Tiny(),
+            directory=directory,
+            config={},
+            steps=4,
+            checkpoint_every=2,
+            val_every=2,
+            resume=resume,
+            fresh=fresh,
+        )
     return result.steps
 
 

@@ -54,6 +54,7 @@ from didi_cli.store import Artifact, Store
 from didi_cli.train.baselines import ImitationObjective, assign, segment_clusters
 from didi_cli.train.loop import (
     Progress,
+    hold_run,
     load_weights,
     publish,
     resolve_device,
@@ -490,87 +491,90 @@ def train_skills(
     name = name or prior_artifact.manifest.name + suffix
     if config.method == "diffuser":
         return _publish_planner(store, prior_artifact, config, name)
-    dev = resolve_device(device)
-    seed_everything(config.seed)
-    prior = load_prior(prior_artifact).to(dev).requires_grad_(False)
-    # the reward-guided single policy is DIDI's objective with one skill: the same prior and
-    # reward terms, no diversity term (log q(z | tau) = 0 with one z)
-    guided_single = config.method == "single" and config.reward_weight > 0
-    wanted = "diffusion" if guided_single else PRIOR_MODEL[config.method]
-    model = "vae" if isinstance(prior, TrajectoryVAE) else "diffusion"
-    if wanted is not None and model != wanted:
-        raise UsageError(
-            f"method {config.method} distils a {wanted} prior; {prior_artifact.ref} is {model}",
-            hint=f"train one with didi train-prior --set model={wanted}",
+    directory = run_dir(store, "skills", name)
+    with hold_run(directory):  # from before the bank is sampled to the publish
+        dev = resolve_device(device)
+        seed_everything(config.seed)
+        prior = load_prior(prior_artifact).to(dev).requires_grad_(False)
+        # the reward-guided single policy is DIDI's objective with one skill: the same prior and
+        # reward terms, no diversity term (log q(z | tau) = 0 with one z)
+        guided_single = config.method == "single" and config.reward_weight > 0
+        wanted = "diffusion" if guided_single else PRIOR_MODEL[config.method]
+        model = "vae" if isinstance(prior, TrajectoryVAE) else "diffusion"
+        if wanted is not None and model != wanted:
+            raise UsageError(
+                f"method {config.method} distils a {wanted} prior; {prior_artifact.ref} is {model}",
+                hint=f"train one with didi train-prior --set model={wanted}",
+            )
+        pc = prior_artifact.manifest.config
+        dataset = store.resolve(str(pc["dataset"]))
+        view = open_dataset(dataset, float(pc["val_fraction"]), int(pc["seed"]))
+        obs_dim, act_dim, horizon = prior.obs_dim, prior.act_dim, prior.config.horizon
+        if config.method == "single":
+            config = config.model_copy(update={"skills": 1})
+        policy = SkillPolicy(
+            obs_dim,
+            act_dim,
+            num_skills=config.skills,
+            horizon=horizon,
+            channels=config.channels,
+            dim_mults=config.dim_mults,
+            residual=config.policy_residual,
         )
-    pc = prior_artifact.manifest.config
-    dataset = store.resolve(str(pc["dataset"]))
-    view = open_dataset(dataset, float(pc["val_fraction"]), int(pc["seed"]))
-    obs_dim, act_dim, horizon = prior.obs_dim, prior.act_dim, prior.config.horizon
-    if config.method == "single":
-        config = config.model_copy(update={"skills": 1})
-    policy = SkillPolicy(
-        obs_dim,
-        act_dim,
-        num_skills=config.skills,
-        horizon=horizon,
-        channels=config.channels,
-        dim_mults=config.dim_mults,
-        residual=config.policy_residual,
-    )
-    policy.normalizer.load_state_dict(prior.normalizer.state_dict())
-    policy.to(dev)
-    objective: DIDIObjective | ImitationObjective
-    if wanted is not None:
-        objective = _didi_objective(prior, policy, view, config, dev)
-    else:
-        objective = _imitation_objective(policy, view, config, dev)
-    run_config = {
-        **config.model_dump(mode="json"),
-        "prior": prior_artifact.ref,
-        "dataset": dataset.ref,
-        "obs_dim": obs_dim,
-        "act_dim": act_dim,
-        "horizon": horizon,
-        "skill_encoding": "one-hot",
-        # execute() reads the path from row 1, so row 0 has a target only up to H - 2 on
-        "idm_lookahead": max(1, min(config.idm_lookahead, horizon - 2)),
-    }
-    result = train(
-        objective,
-        directory=run_dir(store, "skills", name),
-        config=run_config,
-        steps=config.steps,
-        checkpoint_every=config.checkpoint_every,
-        val_every=config.val_every,
-        resume=resume,
-        fresh=fresh,
-        progress=progress,
-    )
-    files = {"policy": POLICY_FILE, "discriminator": DISCRIMINATOR_FILE, "reward": REWARD_FILE}
-    weights = {files[key]: module.state_dict() for key, module in objective.modules().items()}
-    fit: dict[str, float] = {}
-    if config.act_by == "inverse-dynamics":  # independent of the policy: fitted once, at the end
-        idm = InverseDynamics(obs_dim, act_dim, int(run_config["idm_lookahead"])).to(dev)
-        fit = fit_inverse_dynamics(idm, view, policy.normalizer, config)
-        weights[INVERSE_DYNAMICS_FILE] = idm.state_dict()
-    metrics = {k: round(v, 6) for k, v in {**result.final, **fit}.items()}
-    metrics["steps"] = float(result.steps)
-    parents = [
-        prior_artifact.as_parent("prior"),
-        dataset.as_parent("dataset"),
-    ]
-    return publish(
-        store,
-        "skills",
-        name,
-        result,
-        weights=weights,
-        config=run_config,
-        parents=parents,
-        metrics=metrics,
-        info={"env": view.env_id},
-    )
+        policy.normalizer.load_state_dict(prior.normalizer.state_dict())
+        policy.to(dev)
+        objective: DIDIObjective | ImitationObjective
+        if wanted is not None:
+            objective = _didi_objective(prior, policy, view, config, dev)
+        else:
+            objective = _imitation_objective(policy, view, config, dev)
+        run_config = {
+            **config.model_dump(mode="json"),
+            "prior": prior_artifact.ref,
+            "dataset": dataset.ref,
+            "obs_dim": obs_dim,
+            "act_dim": act_dim,
+            "horizon": horizon,
+            "skill_encoding": "one-hot",
+            # execute() reads the path from row 1, so row 0 has a target only up to H - 2 on
+            "idm_lookahead": max(1, min(config.idm_lookahead, horizon - 2)),
+        }
+        result = train(
+            objective,
+            directory=directory,
+            config=run_config,
+            steps=config.steps,
+            checkpoint_every=config.checkpoint_every,
+            val_every=config.val_every,
+            resume=resume,
+            fresh=fresh,
+            progress=progress,
+        )
+        files = {"policy": POLICY_FILE, "discriminator": DISCRIMINATOR_FILE, "reward": REWARD_FILE}
+        weights = {files[key]: module.state_dict() for key, module in objective.modules().items()}
+        fit: dict[str, float] = {}
+        # independent of the policy: fitted once, at the end
+        if config.act_by == "inverse-dynamics":
+            idm = InverseDynamics(obs_dim, act_dim, int(run_config["idm_lookahead"])).to(dev)
+            fit = fit_inverse_dynamics(idm, view, policy.normalizer, config)
+            weights[INVERSE_DYNAMICS_FILE] = idm.state_dict()
+        metrics = {k: round(v, 6) for k, v in {**result.final, **fit}.items()}
+        metrics["steps"] = float(result.steps)
+        parents = [
+            prior_artifact.as_parent("prior"),
+            dataset.as_parent("dataset"),
+        ]
+        return publish(
+            store,
+            "skills",
+            name,
+            result,
+            weights=weights,
+            config=run_config,
+            parents=parents,
+            metrics=metrics,
+            info={"env": view.env_id},
+        )
 
 
 def _publish_planner(

@@ -5,8 +5,9 @@ steps already taken, so a schedule resumes where it stopped); the loop
 owns everything else. A run lives in ``<store>/.runs/<kind>-<name>/`` until it finishes
 and is published as an artifact; killing it at any moment leaves the last checkpoint
 (written aside, then renamed) and never touches a published artifact. One process at a
-time holds a run (``<kind>-<name>.lock`` beside it): a second one would delete or
-overwrite the first's checkpoint.
+time holds a run (``hold_run``: ``<kind>-<name>.lock`` beside it) from before its first
+step until it is published: a second one would delete or overwrite the first's checkpoint,
+or the finished run before it is published.
 """
 
 from __future__ import annotations
@@ -93,74 +94,76 @@ def train(
     log_every: int = 25,
     progress: Progress | None = None,
 ) -> RunResult:
-    """Runs ``objective`` to ``steps`` total steps, resuming from ``directory`` if asked."""
-    with _exclusive(directory):
-        ckpt_path = directory / CHECKPOINT
-        start = 0
-        if ckpt_path.exists() and not (resume or fresh):
-            raise UsageError(
-                f"an unfinished run is waiting in {directory}",
-                hint="add --resume to continue it, or --fresh to discard it and start over",
-            )
-        if resume:
-            if not ckpt_path.exists():
-                raise UsageError(f"nothing to resume in {directory}", hint="run without --resume")
-            start = _load_checkpoint(objective, ckpt_path, config)
-            _truncate_metrics(directory / METRICS, start)
-        else:
-            shutil.rmtree(directory, ignore_errors=True)
-        directory.mkdir(parents=True, exist_ok=True)
-        began = time.monotonic()
-        final: dict[str, float] = {}
-        step = start
-        board = _tensorboard(directory / "tensorboard")
-        with (directory / METRICS).open("a", newline="") as handle:
-            writer = csv.writer(handle)
-            if start == 0:
-                writer.writerow(["step", "name", "value"])
+    """Runs ``objective`` to ``steps`` total steps, resuming from ``directory`` if asked.
 
-            def log(values: dict[str, float]) -> None:
-                writer.writerows([step, k, f"{v:.6g}"] for k, v in values.items())
-                if board is not None:
-                    for k, v in values.items():
-                        board.add_scalar(k, v, step)
+    The caller holds the run (``hold_run(directory)``) around this and the publish.
+    """
+    ckpt_path = directory / CHECKPOINT
+    start = 0
+    if ckpt_path.exists() and not (resume or fresh):
+        raise UsageError(
+            f"an unfinished run is waiting in {directory}",
+            hint="add --resume to continue it, or --fresh to discard it and start over",
+        )
+    if resume:
+        if not ckpt_path.exists():
+            raise UsageError(f"nothing to resume in {directory}", hint="run without --resume")
+        start = _load_checkpoint(objective, ckpt_path, config)
+        _truncate_metrics(directory / METRICS, start)
+    else:
+        shutil.rmtree(directory, ignore_errors=True)
+    directory.mkdir(parents=True, exist_ok=True)
+    began = time.monotonic()
+    final: dict[str, float] = {}
+    step = start
+    board = _tensorboard(directory / "tensorboard")
+    with (directory / METRICS).open("a", newline="") as handle:
+        writer = csv.writer(handle)
+        if start == 0:
+            writer.writerow(["step", "name", "value"])
 
-            _set_mode(objective, train=True)
-            try:
-                while step < steps:
-                    metrics = objective.step(step)
-                    step += 1
-                    final.update(metrics)
-                    if step % log_every == 0 or step == steps:
-                        log(metrics)
-                    if step % val_every == 0 or step == steps:
-                        _set_mode(objective, train=False)
-                        with torch.no_grad():
-                            val = objective.validate()
-                        _set_mode(objective, train=True)
-                        final.update(val)
-                        log(val)
-                    if step % checkpoint_every == 0 and step < steps:
-                        handle.flush()
-                        _save_checkpoint(objective, ckpt_path, step, config)
-                    if progress:
-                        progress(step, steps, final)
-            except KeyboardInterrupt:
-                handle.flush()
-                _save_checkpoint(objective, ckpt_path, step, config)
-                raise Interrupted(
-                    f"interrupted at step {step} of {steps}",
-                    hint="run the same command with --resume to continue",
-                ) from None
-        if board is not None:
-            board.close()
-        _set_mode(objective, train=False)
-        return RunResult(directory, step, final, start, time.monotonic() - began)
+        def log(values: dict[str, float]) -> None:
+            writer.writerows([step, k, f"{v:.6g}"] for k, v in values.items())
+            if board is not None:
+                for k, v in values.items():
+                    board.add_scalar(k, v, step)
+
+        _set_mode(objective, train=True)
+        try:
+            while step < steps:
+                metrics = objective.step(step)
+                step += 1
+                final.update(metrics)
+                if step % log_every == 0 or step == steps:
+                    log(metrics)
+                if step % val_every == 0 or step == steps:
+                    _set_mode(objective, train=False)
+                    with torch.no_grad():
+                        val = objective.validate()
+                    _set_mode(objective, train=True)
+                    final.update(val)
+                    log(val)
+                if step % checkpoint_every == 0 and step < steps:
+                    handle.flush()
+                    _save_checkpoint(objective, ckpt_path, step, config)
+                if progress:
+                    progress(step, steps, final)
+        except KeyboardInterrupt:
+            handle.flush()
+            _save_checkpoint(objective, ckpt_path, step, config)
+            raise Interrupted(
+                f"interrupted at step {step} of {steps}",
+                hint="run the same command with --resume to continue",
+            ) from None
+    if board is not None:
+        board.close()
+    _set_mode(objective, train=False)
+    return RunResult(directory, step, final, start, time.monotonic() - began)
 
 
 @contextmanager
-def _exclusive(directory: Path) -> Iterator[None]:
-    """Holds the run's lock file while it trains; a usage error if another process does."""
+def hold_run(directory: Path) -> Iterator[None]:
+    """Holds the run's lock file: a usage error if another process holds it."""
     directory.parent.mkdir(parents=True, exist_ok=True)
     with directory.with_name(directory.name + ".lock").open("a+") as handle:
         try:

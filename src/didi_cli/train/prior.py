@@ -18,6 +18,7 @@ from didi_cli.models.vae import TrajectoryVAE
 from didi_cli.store import Artifact, Store
 from didi_cli.train.loop import (
     Progress,
+    hold_run,
     load_weights,
     publish,
     resolve_device,
@@ -147,53 +148,55 @@ def train_prior(
     """Trains a prior on ``dataset`` and publishes ``prior/<name>`` (``<dataset>`` for a
     diffusion prior, ``<dataset>-vae`` for a VAE)."""
     name = name or dataset.manifest.name + ("-vae" if config.model == "vae" else "")
-    dev = resolve_device(device)
-    seed_everything(config.seed)
-    view = open_dataset(dataset, config.val_fraction, config.seed)
-    segments = make_segments(view.episodes, config.horizon)
-    train_segments = segments.subset(view.train_ids)
-    val_segments = segments.subset(view.val_ids) if len(view.val_ids) else None
-    model = build_prior(view.episodes.obs_dim, view.episodes.act_dim, config)
-    model.normalizer.load_state_dict(Normalizer.fit(train_segments.rows).state_dict())
-    model.to(dev)
-    objective = PriorObjective(
-        model,
-        SegmentBatches(train_segments, model.normalizer, dev),
-        SegmentBatches(val_segments, model.normalizer, dev)
-        if val_segments and len(val_segments.starts)
-        else None,
-        config,
-    )
-    run_config = prior_run_config(dataset, view, config)
-    result = train(
-        objective,
-        directory=run_dir(store, "prior", name),
-        config=run_config,
-        steps=config.steps,
-        checkpoint_every=config.checkpoint_every,
-        val_every=config.val_every,
-        resume=resume,
-        fresh=fresh,
-        progress=progress,
-    )
-    metrics = {k: round(v, 6) for k, v in result.final.items()}
-    metrics.update(
-        {
-            "steps": float(result.steps),
-            "parameters": float(sum(p.numel() for p in model.parameters())),
-        }
-    )
-    return publish(
-        store,
-        "prior",
-        name,
-        result,
-        weights={MODEL_FILE: objective.ema.state_dict()},
-        config=run_config,
-        parents=[dataset.as_parent("dataset")],
-        metrics=metrics,
-        info={"env": view.env_id, "train_segments": len(train_segments.starts)},
-    )
+    directory = run_dir(store, "prior", name)
+    with hold_run(directory):
+        dev = resolve_device(device)
+        seed_everything(config.seed)
+        view = open_dataset(dataset, config.val_fraction, config.seed)
+        segments = make_segments(view.episodes, config.horizon)
+        train_segments = segments.subset(view.train_ids)
+        val_segments = segments.subset(view.val_ids) if len(view.val_ids) else None
+        model = build_prior(view.episodes.obs_dim, view.episodes.act_dim, config)
+        model.normalizer.load_state_dict(Normalizer.fit(train_segments.rows).state_dict())
+        model.to(dev)
+        objective = PriorObjective(
+            model,
+            SegmentBatches(train_segments, model.normalizer, dev),
+            SegmentBatches(val_segments, model.normalizer, dev)
+            if val_segments and len(val_segments.starts)
+            else None,
+            config,
+        )
+        run_config = prior_run_config(dataset, view, config)
+        result = train(
+            objective,
+            directory=directory,
+            config=run_config,
+            steps=config.steps,
+            checkpoint_every=config.checkpoint_every,
+            val_every=config.val_every,
+            resume=resume,
+            fresh=fresh,
+            progress=progress,
+        )
+        metrics = {k: round(v, 6) for k, v in result.final.items()}
+        metrics.update(
+            {
+                "steps": float(result.steps),
+                "parameters": float(sum(p.numel() for p in model.parameters())),
+            }
+        )
+        return publish(
+            store,
+            "prior",
+            name,
+            result,
+            weights={MODEL_FILE: objective.ema.state_dict()},
+            config=run_config,
+            parents=[dataset.as_parent("dataset")],
+            metrics=metrics,
+            info={"env": view.env_id, "train_segments": len(train_segments.starts)},
+        )
 
 
 def prior_run_config(dataset: Artifact, view: DatasetView, config: PriorConfig) -> dict[str, Any]:
