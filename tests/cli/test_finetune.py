@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable
 from pathlib import Path
 
@@ -24,13 +25,13 @@ def train(didi: Didi, prior: str, *extra: str) -> str:
 @pytest.mark.parametrize(
     ("mode", "budget"), [("rl", ("--episodes", "3")), ("il", ("--demos", "2"))]
 )
-def test_tuning_z_publishes_one_vector_per_task(
+def test_tuning_z_publishes_a_schedule_per_task(
     didi: Didi, store: Path, prior: str, mode: str, budget: tuple[str, str]
 ) -> None:
     skills = train(didi, prior, "--skills", "3")
     out = didi(
         "finetune", skills, "--task", "push-t", "--tasks", "2", "--mode", mode, *budget,
-        "--set", "fit_steps=3", "--json",
+        "--set", "z_fit_steps=3", "--set", "z_every=100", "--json",
     )  # fmt: skip
     assert out.code == 0, out.stderr
     report = out.json()
@@ -38,10 +39,12 @@ def test_tuning_z_publishes_one_vector_per_task(
     assert metrics["tasks"] == 2 and 0.0 <= metrics["success_rate"] <= 1.0
     artifact = Store(store).resolve(report["artifact"])
     z = np.load(artifact.file("z.npy"))
-    assert z.shape == (2, 3)
+    assert z.shape == (2, 3, 3)  # 300 steps: three pieces of 100, each a vector of 3
     if mode == "rl":  # the first tries are the learned skills themselves
         assert metrics["episodes_used_mean"] <= 3
-        assert all(np.isclose(row.sum(), 1.0) for row in z)
+        assert np.allclose(z.sum(axis=2), 1.0) and (z == z[:, :1]).all()
+    results = json.loads(artifact.file("results.json").read_text())
+    assert np.allclose(np.array([r["z"] for r in results]), z, atol=1e-5)
 
 
 def test_a_single_policy_is_tuned_whole(didi: Didi, store: Path, prior: str) -> None:

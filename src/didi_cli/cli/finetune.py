@@ -124,7 +124,7 @@ def finetune(
             "success": bool(s),
             "found_while_tuning": bool(f),
             "episodes_used": int(u),
-            **({"z": [round(float(v), 6) for v in tuned.z[i]]} if tuned.z is not None else {}),
+            **({"z": np.round(tuned.z[i], 6).tolist()} if tuned.z is not None else {}),
         }
         for i, (t, s, f, u) in enumerate(
             zip(chosen, success, tuned.found, tuned.episodes_used, strict=True)

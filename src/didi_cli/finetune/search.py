@@ -3,15 +3,24 @@
 Both sides get the same budget per task: ``episodes`` interactions with a sparse success
 reward (``rl``), or ``demos`` expert demonstrations (``il``).
 
-- z, rl: the K learned skills are tried first, then skills with Gaussian noise on z
-  (z = z_i + z_noise * eps, i at random), until one succeeds or the budget is spent. A
-  sparse reward ranks no failure above another, so this is a random search from the
-  skills over the skill space, and it keeps the first z that succeeds. (Noise on every
-  entry of z reaches behaviours blends of two skills do not: over the 50 tasks of each
-  shape, 50 episodes, it solved 14/12/20% against 12/8/12% on Push-T/F/7;
-  results/tuning.md.)
-- z, il: z starts at the learned skill whose segments fit the demonstrations' windows
-  best and is fitted from there by gradient descent, the policy frozen.
+What is tuned on the z side is a schedule of skill vectors, one per ``z_every`` steps of
+the episode (``z_every = 0``: one z for the whole episode, as in the paper). The skills
+are places (a skill leads the agent and block to its region and holds them there), so one
+z ends where its skill settles, short of most goals; a switch of z starts the agent again
+(stitching), and a schedule chains the skills' places into a path. On push-t-mix (seed 1,
+the first 50 Push-T tasks, 10 episodes) schedules of 20-step pieces solved 32% against 4%
+for one z (10-step pieces 24%, 40-step 18%, 60-step 16%); with demonstrations 6-14%
+against 2% (results/tuning.md, ninth round).
+
+- z, rl: the K learned skills are tried first (each for the whole episode), then
+  schedules of skills at random with Gaussian noise on every entry (z = z_i +
+  z_noise * eps per piece), until one succeeds or the budget is spent. A sparse reward
+  ranks no failure above another, so this is a random search from the skills over the
+  skill space, and it keeps the first schedule that succeeds.
+- z, il: each piece of the schedule is the learned skill whose segments fit best the
+  demonstrations' windows that start in that piece's steps (the last piece's skill
+  holds once a demonstration has ended), then, with ``z_fit_steps``, fitted from there
+  by gradient descent, the policy frozen.
 - policy, rl: the policy explores with temporally correlated action noise; an episode that
   succeeds is imitated by fine-tuning all the policy's parameters on it.
 - policy, il: all parameters fine-tuned on the demonstrations' windows (behaviour cloning).
@@ -22,6 +31,7 @@ Episodes of all tasks run together (batched); each task keeps its own z or weigh
 from __future__ import annotations
 
 import copy
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
@@ -43,7 +53,9 @@ class FinetuneConfig(Config):
     episodes: int = Field(default=10, gt=0)  # rl: interactions per task
     demos: int = Field(default=1, gt=0)  # il: demonstrations per task
     tune: Literal["z", "policy"] = "z"
-    fit_steps: int = Field(default=100, gt=0)  # il, and imitating a success (rl, policy)
+    fit_steps: int = Field(default=100, gt=0)  # policy: il, and imitating a success (rl)
+    z_every: int = Field(default=20, ge=0)  # z: steps per piece of the schedule (0: one z)
+    z_fit_steps: int = Field(default=0, ge=0)  # il, z: descent from the best-fitting skills
     z_learning_rate: float = Field(default=0.05, gt=0.0)
     z_noise: float = Field(default=0.5, ge=0.0)  # rl, z: the search's spread around a skill
     policy_learning_rate: float = Field(default=1e-4, gt=0.0)
@@ -58,7 +70,7 @@ class FinetuneConfig(Config):
 class Tuned:
     """Per task: the tuned skill vector (z) or weights (policy), and what tuning saw."""
 
-    z: npt.NDArray[np.float32] | None  # (tasks, K)
+    z: npt.NDArray[np.float32] | None  # (tasks, pieces, K): a schedule, z_every steps a piece
     weights: list[dict[str, torch.Tensor] | None] | None  # per task, None: unchanged
     found: npt.NDArray[np.bool_]  # rl: a success seen while tuning
     episodes_used: npt.NDArray[np.int64]
@@ -81,7 +93,7 @@ def evaluate_tuned(
 ) -> npt.NDArray[np.bool_]:
     """Success of one fresh episode per task with what tuning left."""
     if tuned.z is not None:
-        return _episodes(skills, tasks, tuned.z, config, seed=10_000).success
+        return _episodes(skills, tasks, schedule(tuned.z, config), config, seed=10_000).success
     assert tuned.weights is not None
     base = copy.deepcopy(skills.policy.state_dict())
     out = np.zeros(len(tasks), dtype=bool)
@@ -95,10 +107,27 @@ def evaluate_tuned(
     return out
 
 
+def pieces(config: FinetuneConfig, env_id: str) -> int:
+    """How many skill vectors a z schedule holds for an episode of env_id."""
+    every = config.z_every
+    return 1 if every == 0 else -(-episode_limit(env_id) // every)
+
+
+def schedule(
+    z: npt.NDArray[np.floating], config: FinetuneConfig
+) -> npt.NDArray[np.float32] | Callable[[int], npt.NDArray[np.float32]]:
+    """(episodes, pieces, K) -> what rollout takes: z per episode, or z per episode at step t."""
+    z = np.asarray(z, np.float32)
+    if z.shape[1] == 1:
+        return z[:, 0]
+    every, last = config.z_every, z.shape[1] - 1
+    return lambda t: z[:, min(t // every, last)]
+
+
 def _episodes(
     skills: Skills,
     tasks: list[PushTask],
-    z: npt.NDArray[np.floating],
+    skill: npt.NDArray[np.float32] | Callable[[int], npt.NDArray[np.float32]],
     config: FinetuneConfig,
     *,
     seed: int,
@@ -107,24 +136,24 @@ def _episodes(
     starts = np.stack([np.asarray(t.start) for t in tasks])
     options = [t.scene() for t in tasks]
     return rollout(
-        skills, np.asarray(z, np.float32), tasks[0].env_id, starts, seed=seed, options=options,
-        noise=noise, replan_every=config.replan_every,
+        skills, skill, tasks[0].env_id, starts, seed=seed, options=options, noise=noise,
+        replan_every=config.replan_every,
     )  # fmt: skip
 
 
 def _z_rl(
     skills: Skills, tasks: list[PushTask], c: FinetuneConfig, rng: np.random.Generator
 ) -> Tuned:
-    n, k = len(tasks), skills.num_skills
-    z = np.tile(np.eye(k, dtype=np.float32)[0], (n, 1))
+    n, k, p = len(tasks), skills.num_skills, pieces(c, tasks[0].env_id)
+    z = np.tile(np.eye(k, dtype=np.float32)[0], (n, p, 1))
     found = np.zeros(n, dtype=bool)
     used = np.zeros(n, dtype=np.int64)
     for episode in range(c.episodes):
         todo = np.flatnonzero(~found)
         if todo.size == 0:
             break
-        trial = search_trials(episode, k, todo.size, c.z_noise, rng)
-        run = _episodes(skills, [tasks[t] for t in todo], trial, c, seed=episode)
+        trial = search_trials(episode, k, todo.size, p, c.z_noise, rng)
+        run = _episodes(skills, [tasks[t] for t in todo], schedule(trial, c), c, seed=episode)
         used[todo] += 1
         won = run.success
         z[todo[won]] = trial[won]
@@ -133,15 +162,16 @@ def _z_rl(
 
 
 def search_trials(
-    episode: int, k: int, count: int, noise: float, rng: np.random.Generator
+    episode: int, k: int, count: int, pieces: int, noise: float, rng: np.random.Generator
 ) -> npt.NDArray[np.float32]:
-    """The z of the search's episode ``episode`` for ``count`` tasks: the learned skills
-    first, then a skill at random with Gaussian noise on every entry -> (count, K)."""
+    """The z schedules of the search's episode ``episode`` for ``count`` tasks: the learned
+    skills first (one for the whole episode), then per piece a skill at random with
+    Gaussian noise on every entry -> (count, pieces, K)."""
     eye = np.eye(k, dtype=np.float32)
     if episode < k:
-        return np.tile(eye[episode], (count, 1))
-    i = rng.integers(0, k, count)
-    return (eye[i] + noise * rng.standard_normal((count, k))).astype(np.float32)
+        return np.tile(eye[episode], (count, pieces, 1))
+    i = rng.integers(0, k, (count, pieces))
+    return (eye[i] + noise * rng.standard_normal((count, pieces, k))).astype(np.float32)
 
 
 def _episode_windows(
@@ -160,14 +190,28 @@ def _episode_windows(
     return skills.policy.normalizer.normalize(raw)
 
 
-def _windows(skills: Skills, tasks: list[PushTask], demos: int, seed: int) -> list[torch.Tensor]:
-    """Per task: the windows of its expert demonstrations."""
-    return [
-        _episode_windows(
-            skills, [(d.observations, d.actions) for d in expert_demos(t, demos, seed)]
-        )
-        for t in tasks
-    ]
+def _piece_windows(
+    skills: Skills, tasks: list[PushTask], c: FinetuneConfig, count: int
+) -> list[torch.Tensor]:
+    """Per task and piece of a schedule of ``count`` (task-major): the windows of the
+    task's demonstrations that start in the piece's steps (one piece: all of them); a
+    demonstration that has ended gives its last window."""
+    out = []
+    for t in tasks:
+        demos = [
+            _episode_windows(skills, [(d.observations, d.actions)])
+            for d in expert_demos(t, c.demos, c.seed)
+        ]
+        if count == 1:
+            out.append(torch.cat(demos))
+            continue
+        for piece in range(count):
+            parts = []
+            for w in demos:
+                low = min(piece * c.z_every, len(w) - 1)
+                parts.append(w[low : max(low + 1, (piece + 1) * c.z_every)])
+            out.append(torch.cat(parts))
+    return out
 
 
 def _imitation_loss(policy: SkillPolicy, windows: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
@@ -177,16 +221,16 @@ def _imitation_loss(policy: SkillPolicy, windows: torch.Tensor, z: torch.Tensor)
 
 
 def _z_il(skills: Skills, tasks: list[PushTask], c: FinetuneConfig) -> Tuned:
-    n = len(tasks)
-    z = fit_z(skills.policy, _windows(skills, tasks, c.demos, c.seed), c)
+    n, p = len(tasks), pieces(c, tasks[0].env_id)
+    z = fit_z(skills.policy, _piece_windows(skills, tasks, c, p), c).reshape(n, p, -1)
     return Tuned(z, None, np.zeros(n, bool), np.zeros(n, np.int64))
 
 
 def fit_z(
     policy: SkillPolicy, windows: list[torch.Tensor], c: FinetuneConfig
 ) -> npt.NDArray[np.float32]:
-    """Per task (its normalised demonstration windows): z started at the learned skill that
-    fits best, then descended on, the policy frozen -> (tasks, K)."""
+    """Per group of normalised demonstration windows: z started at the learned skill that
+    fits best, then descended on for ``z_fit_steps``, the policy frozen -> (groups, K)."""
     eye = torch.eye(policy.num_skills)
     policy.requires_grad_(False)
     try:
@@ -195,7 +239,7 @@ def fit_z(
         z.requires_grad_(True)
         opt = torch.optim.Adam([z], lr=c.z_learning_rate)
         gen = torch.Generator().manual_seed(c.seed)
-        for _ in range(c.fit_steps):
+        for _ in range(c.z_fit_steps):
             picks = [w[torch.randint(0, len(w), (c.batch_size,), generator=gen)] for w in windows]
             zs = z.repeat_interleave(c.batch_size, dim=0)
             loss = _imitation_loss(policy, torch.cat(picks), zs).mean()
@@ -236,7 +280,7 @@ def _fit_policy(
 
 
 def _policy_il(skills: Skills, tasks: list[PushTask], c: FinetuneConfig) -> Tuned:
-    windows = _windows(skills, tasks, c.demos, c.seed)
+    windows = _piece_windows(skills, tasks, c, 1)
     weights: list[dict[str, torch.Tensor] | None] = [
         _fit_policy(skills, w, c, c.seed + i) for i, w in enumerate(windows)
     ]
