@@ -3,7 +3,14 @@
 import numpy as np
 import torch
 
-from didi_cli.finetune.search import FinetuneConfig, fit_z, pieces, schedule, search_trials
+from didi_cli.finetune.search import (
+    FinetuneConfig,
+    fit_z,
+    pieces,
+    schedule,
+    search_trials,
+    split_pieces,
+)
 from didi_cli.models.skills import SkillPolicy
 
 
@@ -44,3 +51,13 @@ def test_a_schedule_holds_each_piece_for_z_every_steps_then_the_last() -> None:
     assert isinstance(one, np.ndarray) and np.array_equal(one, z[:, 0])
     assert pieces(FinetuneConfig(z_every=40), "didi/PushT-v0") == 8  # 300 steps
     assert pieces(FinetuneConfig(z_every=0), "didi/PushT-v0") == 1
+
+
+def test_demonstration_windows_are_pooled_per_piece_and_an_ended_one_holds_its_last() -> None:
+    short, long = torch.arange(25.0), torch.arange(100.0, 150.0)  # window i: start step i
+    got = split_pieces([short, long], 4, 20)
+    assert got[0].tolist() == list(range(20)) + list(range(100, 120))
+    assert got[1].tolist() == list(range(20, 25)) + list(range(120, 140))
+    assert got[2].tolist() == [24.0, *range(140, 150)]
+    assert got[3].tolist() == [24.0, 149.0]
+    assert split_pieces([short, long], 1, 20)[0].tolist() == torch.cat([short, long]).tolist()

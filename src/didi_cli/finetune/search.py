@@ -194,23 +194,30 @@ def _piece_windows(
     skills: Skills, tasks: list[PushTask], c: FinetuneConfig, count: int
 ) -> list[torch.Tensor]:
     """Per task and piece of a schedule of ``count`` (task-major): the windows of the
-    task's demonstrations that start in the piece's steps (one piece: all of them); a
-    demonstration that has ended gives its last window."""
+    task's demonstrations that start in the piece's steps (``split_pieces``)."""
     out = []
     for t in tasks:
         demos = [
             _episode_windows(skills, [(d.observations, d.actions)])
             for d in expert_demos(t, c.demos, c.seed)
         ]
-        if count == 1:
-            out.append(torch.cat(demos))
-            continue
-        for piece in range(count):
-            parts = []
-            for w in demos:
-                low = min(piece * c.z_every, len(w) - 1)
-                parts.append(w[low : max(low + 1, (piece + 1) * c.z_every)])
-            out.append(torch.cat(parts))
+        out += split_pieces(demos, count, c.z_every)
+    return out
+
+
+def split_pieces(demos: list[torch.Tensor], count: int, every: int) -> list[torch.Tensor]:
+    """Each demonstration's windows (one per start step) pooled per piece of ``every``
+    steps, ``count`` pieces; a demonstration that has ended gives its last window (one
+    piece: all the windows)."""
+    if count == 1:
+        return [torch.cat(demos)]
+    out = []
+    for piece in range(count):
+        parts = []
+        for w in demos:
+            low = min(piece * every, len(w) - 1)
+            parts.append(w[low : max(low + 1, (piece + 1) * every)])
+        out.append(torch.cat(parts))
     return out
 
 
