@@ -109,7 +109,7 @@ class DiffusionPrior(nn.Module):
         """(B, obs_dim) -> (B, 1, D): what the diffusion variable is measured from (offsets:
         the state in the state columns; inpaint: 0)."""
         out = state.new_zeros(state.shape[0], 1, self.obs_dim + self.act_dim)
-        if self.state_embedding is not None:
+        if self.config.condition == "offsets":
             out[:, 0, : self.obs_dim] = state
         return out
 
