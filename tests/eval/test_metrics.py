@@ -30,14 +30,34 @@ def test_the_skill_classifier_recognises_motions_and_places() -> None:
     std = np.ones(2)
     for kind in ("motion", "place"):
         paths, skill, start = _skills(kind)
-        both = M.heldout_accuracy(M.skill_features(paths, std), skill, start)
-        assert both > 0.9, kind
-    # each half alone misses one kind: displacements what a place skill has in common
-    # from different starts, the states alone what a motion skill has in common
+        assert M.heldout_accuracy(M.skill_features(paths, std), skill, start) > 0.9, kind
+    # displacements alone miss what a place skill's paths from different starts share
     paths, skill, start = _skills("place")
     assert M.heldout_accuracy(M.displacement_features(paths, std), skill, start) < 0.7
+
+
+def test_the_skill_classifier_is_at_chance_on_skills_that_do_the_same() -> None:
+    """Collapsed skills, one behaviour per start told apart only by noise: held out they
+    score chance, though the same classifier scored on its own fitting data does not."""
+    paths, _, start = _skills("motion")
+    rng = np.random.default_rng(3)
+    same = np.concatenate([paths[:STARTS]] * K) + 0.05 * rng.standard_normal(paths.shape)
+    skill = np.repeat(np.arange(K), STARTS)
+    feats = M.skill_features(same, np.ones(2), stride=1)
+    assert M.heldout_accuracy(feats, skill, start) < 0.35
+    assert (M.SkillClassifier(feats, skill).predict(feats) == skill).mean() > 0.4
+
+
+def test_the_skill_classifier_reads_a_motion_from_few_starts() -> None:
+    """A dozen start states are enough for the linear classifier; a 5-NN on the same
+    features needs starts dense enough that a neighbour shares the skill."""
     paths, skill, start = _skills("motion")
-    assert M.heldout_accuracy(M.segment_features(paths, std), skill, start) < 0.85
+    few = start < 12
+    feats = M.skill_features(paths[few], np.ones(2))
+    assert M.heldout_accuracy(feats, skill[few], start[few]) > 0.9
+    test = start[few] >= 6
+    knn = M.knn_predict(feats[~test], skill[few][~test], feats[test])
+    assert (knn == skill[few][test]).mean() < 0.9
 
 
 def test_displacement_features_ignore_where_a_motion_starts() -> None:

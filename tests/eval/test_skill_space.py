@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from didi_cli.eval.interpolate import spearman
+from didi_cli.eval.metrics import SkillClassifier
 from didi_cli.eval.rollout import Rollouts
 from didi_cli.eval.stitch import StitchConfig, _breakdown, _movement, _Reference
 
@@ -29,10 +30,8 @@ def _episode(obs: np.ndarray, success: bool = False) -> Rollouts:
 
 
 def _reference(movement: float) -> _Reference:
-    empty = np.zeros((1, 1))
-    return _Reference(
-        empty, np.zeros(1, np.int64), empty[0], empty[0], np.ones(2), 8, 1.0, movement
-    )
+    classifier = SkillClassifier(np.eye(2), np.arange(2))
+    return _Reference(classifier, 2, np.ones(2), 8, 1.0, movement)
 
 
 def test_an_agent_that_stops_is_a_breakdown_and_one_that_moves_is_not() -> None:

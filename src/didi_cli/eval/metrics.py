@@ -52,8 +52,8 @@ def skill_features(
 
     Both how the states move from the first and where they are: a skill may be a motion
     (the same displacement from anywhere) or a place (the same region, reached from each
-    start by a different path); a k-NN on displacements alone recognises only the first
-    kind, on the states alone only the second.
+    start by a different path); displacements alone lose where a place skill goes, and a
+    distance-based classifier on the states alone mostly sees where each segment starts.
     """
     obs = np.asarray(observations, dtype=np.float64)
     place = segment_features(obs, std, stride)
@@ -163,22 +163,69 @@ def knn_predict(
     return out
 
 
+class SkillClassifier:
+    """Which skill made a segment: a fresh multinomial logistic regression on standardised
+    features, L2-regularised, fitted by full-batch gradient descent at the step the loss's
+    curvature bound allows (the same data give the same classifier).
+
+    Linear rather than nearest-neighbour: a 5-NN must find, among a few dozen start states,
+    one whose segments lie nearer than any other skill's from a nearer start, so its score
+    grew with the number of start states evaluated (pusht-human: 0.74 at 64, 0.84 at 206)
+    while a linear map reads what a skill does wherever it starts (0.96 and 0.99). Skills
+    that do the same thing stay at chance (0.25-0.32 of 4, results/tuning.md, tenth round).
+    """
+
+    def __init__(
+        self, features: F, labels: npt.NDArray[np.integer], l2: float = 1e-2, steps: int = 500
+    ) -> None:
+        x = np.asarray(features, dtype=np.float64)
+        self.mean, self.scale = x.mean(0), x.std(0) + 1e-8
+        x = (x - self.mean) / self.scale
+        y = np.asarray(labels, dtype=np.int64)
+        n, d = x.shape
+        onehot = np.eye(int(y.max()) + 1)[y]
+        # softmax cross-entropy has curvature at most X^T X / 2n (+ l2): 1 / that is safe
+        step = 1.0 / (0.5 * float(np.linalg.eigvalsh(x.T @ x / n)[-1]) + l2)
+        w, b = np.zeros((d, onehot.shape[1])), np.zeros(onehot.shape[1])
+        for _ in range(steps):
+            g = (_softmax(x @ w + b) - onehot) / n
+            w -= step * (x.T @ g + l2 * w)
+            b -= step * g.sum(0)
+        self.weights, self.bias = w, b
+
+    def predict(self, query: F) -> npt.NDArray[np.int64]:
+        x = (np.asarray(query, dtype=np.float64) - self.mean) / self.scale
+        return np.asarray((x @ self.weights + self.bias).argmax(axis=1), dtype=np.int64)
+
+
+def _softmax(logits: F) -> F:
+    e = np.exp(logits - logits.max(axis=1, keepdims=True))
+    return e / e.sum(axis=1, keepdims=True)
+
+
 def heldout_accuracy(
-    features: F, labels: npt.NDArray[np.integer], groups: npt.NDArray[np.integer], k: int = 5
+    features: F,
+    labels: npt.NDArray[np.integer],
+    groups: npt.NDArray[np.integer],
+    repeats: int = 5,
 ) -> float:
-    """Accuracy of a fresh k-NN classifier fitted on half the start states, scored on the rest.
+    """Accuracy of fresh ``SkillClassifier`` s on start states they were not fitted on:
+    ``repeats`` times, the start states split in half at random, a classifier fitted on
+    each half scores the other, and the accuracies are averaged.
 
     ``groups`` (the start-state index of each segment) keeps every start state on one side,
-    so the classifier must recognise the skill's behaviour, not the start.
+    so the classifier must recognise the skill's behaviour, not the start. Both folds and
+    several splits because one split of a few dozen starts is noisy: the main job's skills
+    scored 0.90-0.97 over ten single splits (results/tuning.md, tenth round).
     """
     unique = np.unique(groups)
-    rng = np.random.default_rng(0)
-    test_groups = rng.permutation(unique)[: max(1, len(unique) // 2)]
-    test = np.isin(groups, test_groups)
-    if test.all() or not test.any():
+    if len(unique) < 2:
         return float("nan")
-    mean, std = features[~test].mean(0), features[~test].std(0) + 1e-8
-    pred = knn_predict(
-        (features[~test] - mean) / std, labels[~test], (features[test] - mean) / std, k
-    )
-    return float((pred == labels[test]).mean())
+    scores = []
+    for seed in range(repeats):
+        half = np.random.default_rng(seed).permutation(unique)[: len(unique) // 2]
+        test = np.isin(groups, half)
+        for held in (test, ~test):
+            pred = SkillClassifier(features[~held], labels[~held]).predict(features[held])
+            scores.append(float((pred == labels[held]).mean()))
+    return float(np.mean(scores))

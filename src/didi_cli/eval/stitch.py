@@ -2,8 +2,8 @@
 
 Each stretch of the schedule is judged against the skill's stand-alone behaviour: every
 skill first runs alone, closed loop, from reference start states; windows of its executed
-states (in the features of the evaluation's skill classifier) train a fresh k-NN
-classifier, which then names the skill each stretch of the stitched episode looks like. A
+states (in the features of the evaluation's skill classifier) train a fresh
+``SkillClassifier``, which then names the skill each stretch of the stitched episode looks like. A
 stretch matches when the majority of its windows are classified as the scheduled skill.
 
 Breakdowns: an episode that terminates without success (a fall, for locomotion), states
@@ -139,7 +139,8 @@ def stitch(store: Store, artifact: Artifact, text: str, config: StitchConfig) ->
     notes = {
         "starts": f"{config.starts} states, {source}",
         "classifier": (
-            f"5-NN on {window}-step windows of stand-alone closed-loop rollouts "
+            f"linear (logistic) classifier on {window}-step windows of stand-alone closed-loop"
+            f" rollouts "
             f"({config.reference_episodes} per skill), features: {M.SKILL_FEATURE_SPACE}"
         ).format(stride=config.stride),
         "switch_jump": "|a_t - a_(t-1)| at a switch over the median step-to-step change",
@@ -152,10 +153,8 @@ def stitch(store: Store, artifact: Artifact, text: str, config: StitchConfig) ->
 class _Reference:
     """The stand-alone behaviour of every skill: windows, labels and what moving means."""
 
-    features: npt.NDArray[np.float64]  # standardised by mean and scale
-    labels: npt.NDArray[np.int64]
-    mean: npt.NDArray[np.float64]
-    scale: npt.NDArray[np.float64]
+    classifier: M.SkillClassifier
+    skills: int
     std: npt.NDArray[np.float64]
     window: int  # states per window
     accuracy: float  # the classifier on held-out stand-alone start states
@@ -192,15 +191,15 @@ class _Reference:
             )
         x = np.stack(feats)
         y, g = np.asarray(labels), np.asarray(groups)
-        mean, scale = x.mean(0), x.std(0) + 1e-8
         accuracy = M.heldout_accuracy(x, y, g)
         movement = float(np.median(moves)) if moves else 0.0
         std64 = np.asarray(std, dtype=np.float64)
-        return cls((x - mean) / scale, y, mean, scale, std64, window, accuracy, movement)
+        classifier = M.SkillClassifier(x, y)
+        return cls(classifier, behaviour.num_skills, std64, window, accuracy, movement)
 
     def classify(self, windows: list[npt.NDArray[np.floating]], stride: int) -> np.ndarray:
         q = np.stack([M.skill_features(w, self.std, stride) for w in windows])
-        return M.knn_predict(self.features, self.labels, (q - self.mean) / self.scale)
+        return self.classifier.predict(q)
 
 
 def _windows(
@@ -237,7 +236,7 @@ def _judge(
             stretches.append({"skill": s.skill, "steps": s.steps, "reached": False})
             continue
         predicted = reference.classify(windows, config.stride)
-        counts = np.bincount(predicted, minlength=int(reference.labels.max()) + 1)
+        counts = np.bincount(predicted, minlength=reference.skills)
         stretches.append(
             {
                 "skill": s.skill,
