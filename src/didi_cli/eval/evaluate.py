@@ -163,9 +163,9 @@ def evaluate(
         accuracy = M.heldout_accuracy(judged.reshape(k * m, -1), skill_of, start_of)
         out["discriminability"] = round(accuracy, 6)
         notes["discriminability"] = (
-            "a fresh linear (logistic) classifier fitted on the segments of half the start"
-            " states, scored on the rest; it reads "
-            + M.SKILL_FEATURE_SPACE.format(stride=config.stride)
+            "fresh linear (logistic) classifiers, each fitted on the segments of half the"
+            " start states and scored on the rest (both halves of five random halvings,"
+            " averaged); they read " + M.SKILL_FEATURE_SPACE.format(stride=config.stride)
         )
     if "in_distribution" in want:
         out["roughness"] = round(M.roughness(segments[..., : skills.obs_dim], obs_std), 6)

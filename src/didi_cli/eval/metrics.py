@@ -172,7 +172,8 @@ class SkillClassifier:
     one whose segments lie nearer than any other skill's from a nearer start, so its score
     grew with the number of start states evaluated (pusht-human: 0.74 at 64, 0.84 at 206)
     while a linear map reads what a skill does wherever it starts (0.96 and 0.99). Skills
-    that do the same thing stay at chance (0.25-0.32 of 4, results/tuning.md, tenth round).
+    trained without the diversity term stay at chance under it (0.27-0.30 for 4 skills;
+    results/tuning.md, tenth round).
     """
 
     def __init__(
@@ -209,7 +210,7 @@ def heldout_accuracy(
     groups: npt.NDArray[np.integer],
     repeats: int = 5,
 ) -> float:
-    """Accuracy of fresh ``SkillClassifier`` s on start states they were not fitted on:
+    """Accuracy of fresh skill classifiers on start states they were not fitted on:
     ``repeats`` times, the start states split in half at random, a classifier fitted on
     each half scores the other, and the accuracies are averaged.
 

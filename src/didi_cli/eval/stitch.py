@@ -2,9 +2,10 @@
 
 Each stretch of the schedule is judged against the skill's stand-alone behaviour: every
 skill first runs alone, closed loop, from reference start states; windows of its executed
-states (in the features of the evaluation's skill classifier) train a fresh
-``SkillClassifier``, which then names the skill each stretch of the stitched episode looks like. A
-stretch matches when the majority of its windows are classified as the scheduled skill.
+states (in the features of the evaluation's skill classifier) train a fresh linear
+classifier (``metrics.SkillClassifier``), which then names the skill each stretch of the
+stitched episode looks like. A stretch matches when the majority of its windows are
+classified as the scheduled skill.
 
 Breakdowns: an episode that terminates without success (a fall, for locomotion), states
 that stop being finite, or the agent stuck: over ``stuck_steps`` steps the state moves
@@ -139,9 +140,9 @@ def stitch(store: Store, artifact: Artifact, text: str, config: StitchConfig) ->
     notes = {
         "starts": f"{config.starts} states, {source}",
         "classifier": (
-            f"linear (logistic) classifier on {window}-step windows of stand-alone closed-loop"
-            f" rollouts "
-            f"({config.reference_episodes} per skill), features: {M.SKILL_FEATURE_SPACE}"
+            f"linear (logistic) classifier on {window}-step windows of stand-alone"
+            f" closed-loop rollouts ({config.reference_episodes} per skill), features:"
+            f" {M.SKILL_FEATURE_SPACE}"
         ).format(stride=config.stride),
         "switch_jump": "|a_t - a_(t-1)| at a switch over the median step-to-step change",
         "env": env_id,

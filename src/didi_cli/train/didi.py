@@ -88,12 +88,12 @@ class SkillConfig(Config):
     is where it leads. The policy outputs its states as offsets from the given one
     (policy_residual) and its rate falls along a cosine (lr_schedule). Over push-t-mix,
     push-f-mix and push-7-mix at seeds 0-2 (the diversity run's priors): every scripted
-    strategy followed by some skill in 8 of 9 runs (the ninth 3 of 4), held-out
-    discriminability 0.93-0.99, in-distribution ratio 1.35-1.47 (tuning.md, seventh round;
-    the earlier defaults, absolute outputs at a constant rate and prior_weight 150, left
-    the data at 1.51-1.66). The executed action comes from the inverse-dynamics executor
-    (act_by): with the plan's own first action the skills stood still in closed loop
-    (tuning.md, fifth round).
+    strategy followed by some skill in all 9 runs (purity 0.89-0.94), held-out
+    discriminability 0.998-1.000, in-distribution ratio 1.34-1.46 (tuning.md, tenth round;
+    with disc_target 0.1 one run followed 3 of the 4 strategies; the earlier defaults,
+    absolute outputs at a constant rate and prior_weight 150, left the data at 1.51-1.66).
+    The executed action comes from the inverse-dynamics executor (act_by): with the plan's
+    own first action the skills stood still in closed loop (tuning.md, fifth round).
     """
 
     method: Literal["didi", "kmeans-di", "vae-di", "vae-di-fixed", "diffuser", "single"] = "didi"
@@ -135,7 +135,8 @@ class SkillConfig(Config):
     # distance - diversity_weight * disc_target * log q(z | sample): the skill picks the
     # prior's samples its discriminator claims, so diversity acts through a choice among
     # in-data plans as well as through its gradient
-    disc_target: float = Field(default=0.1, ge=0.0)
+    # 0.3: every strategy in all 9 mixture runs, 8 of 9 at 0.1 (tuning.md, tenth round)
+    disc_target: float = Field(default=0.3, ge=0.0)
     # how the executed action is read off the policy's segment: "inverse-dynamics": a model
     # fitted on the data's transitions maps (s_t, the plan's state idm_lookahead steps on,
     # at most H - 2, so row 0 has a target) to a_t; "plan": the segment's own actions, as the
