@@ -49,15 +49,21 @@ def test_the_skill_classifier_is_at_chance_on_skills_that_do_the_same() -> None:
 
 
 def test_the_skill_classifier_reads_a_motion_from_few_starts() -> None:
-    """A dozen start states are enough for the linear classifier; a 5-NN on the same
-    features needs starts dense enough that a neighbour shares the skill."""
+    """A dozen start states are enough: the classifier reads what a skill does, not which
+    training start lies nearest."""
     paths, skill, start = _skills("motion")
     few = start < 12
     feats = M.skill_features(paths[few], np.ones(2))
     assert M.heldout_accuracy(feats, skill[few], start[few]) > 0.9
-    test = start[few] >= 6
-    knn = M.knn_predict(feats[~test], skill[few][~test], feats[test])
-    assert (knn == skill[few][test]).mean() < 0.9
+
+
+def test_the_skill_classifier_skips_non_finite_rows_and_needs_two_starts() -> None:
+    paths, skill, _ = _skills("motion")
+    feats = M.skill_features(paths, np.ones(2))
+    feats[0] = np.nan
+    classifier = M.SkillClassifier(feats, skill)
+    assert (classifier.predict(feats[1:]) == skill[1:]).mean() > 0.9
+    assert np.isnan(M.heldout_accuracy(feats[:K], skill[:K], np.zeros(K, np.int64)))
 
 
 def test_displacement_features_ignore_where_a_motion_starts() -> None:

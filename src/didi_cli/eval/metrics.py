@@ -165,28 +165,35 @@ def knn_predict(
 
 class SkillClassifier:
     """Which skill made a segment: a fresh multinomial logistic regression on standardised
-    features, L2-regularised, fitted by full-batch gradient descent at the step the loss's
-    curvature bound allows (the same data give the same classifier).
+    features, L2-regularised, fitted by a fixed number of full-batch gradient steps at the
+    step the loss's curvature bound allows (early-stopped on correlated features; the same
+    data give the same classifier). Rows with non-finite features are left out of the fit.
 
     Linear rather than nearest-neighbour: a 5-NN must find, among a few dozen start states,
     one whose segments lie nearer than any other skill's from a nearer start, so its score
     grew with the number of start states evaluated (pusht-human: 0.74 at 64, 0.84 at 206)
     while a linear map reads what a skill does wherever it starts (0.96 and 0.99). Skills
-    trained without the diversity term stay at chance under it (0.27-0.30 for 4 skills;
-    results/tuning.md, tenth round).
+    trained without the diversity term stay near chance under it (0.27-0.30 for 4 skills
+    under ``heldout_accuracy``; results/tuning.md, tenth round).
     """
 
     def __init__(
         self, features: F, labels: npt.NDArray[np.integer], l2: float = 1e-2, steps: int = 500
     ) -> None:
         x = np.asarray(features, dtype=np.float64)
+        finite = np.isfinite(x).all(axis=1)
+        x, labels = x[finite], np.asarray(labels)[finite]
+        if len(x) == 0:
+            raise ValueError("no segment with finite features to fit a skill classifier on")
         self.mean, self.scale = x.mean(0), x.std(0) + 1e-8
         x = (x - self.mean) / self.scale
         y = np.asarray(labels, dtype=np.int64)
         n, d = x.shape
         onehot = np.eye(int(y.max()) + 1)[y]
-        # softmax cross-entropy has curvature at most X^T X / 2n (+ l2): 1 / that is safe
-        step = 1.0 / (0.5 * float(np.linalg.eigvalsh(x.T @ x / n)[-1]) + l2)
+        # softmax cross-entropy has curvature at most X^T X / 2n (+ l2): 1 / that is safe;
+        # at least 1 for the bias, whose curvature is at most 1/2 (constant features: 0)
+        top = max(float(np.linalg.eigvalsh(x.T @ x / n)[-1]), 1.0)
+        step = 1.0 / (0.5 * top + l2)
         w, b = np.zeros((d, onehot.shape[1])), np.zeros(onehot.shape[1])
         for _ in range(steps):
             g = (_softmax(x @ w + b) - onehot) / n

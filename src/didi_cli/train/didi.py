@@ -88,7 +88,7 @@ class SkillConfig(Config):
     is where it leads. The policy outputs its states as offsets from the given one
     (policy_residual) and its rate falls along a cosine (lr_schedule). Over push-t-mix,
     push-f-mix and push-7-mix at seeds 0-2 (the diversity run's priors): every scripted
-    strategy followed by some skill in all 9 runs (purity 0.89-0.94), held-out
+    strategy followed by some skill in all 9 runs (purity 0.89-0.95), held-out
     discriminability 0.998-1.000, in-distribution ratio 1.34-1.46 (tuning.md, tenth round;
     with disc_target 0.1 one run followed 3 of the 4 strategies; the earlier defaults,
     absolute outputs at a constant rate and prior_weight 150, left the data at 1.51-1.66).
