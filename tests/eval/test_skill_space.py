@@ -31,7 +31,7 @@ def _episode(obs: np.ndarray, success: bool = False) -> Rollouts:
 
 def _reference(movement: float) -> _Reference:
     classifier = SkillClassifier(np.eye(2), np.arange(2))
-    return _Reference(classifier, 2, np.ones(2), 8, 1.0, movement)
+    return _Reference(classifier, np.ones(2), 8, 1.0, movement)
 
 
 def test_an_agent_that_stops_is_a_breakdown_and_one_that_moves_is_not() -> None:

@@ -182,19 +182,19 @@ class SkillClassifier:
     ) -> None:
         x = np.asarray(features, dtype=np.float64)
         finite = np.isfinite(x).all(axis=1)
-        x, labels = x[finite], np.asarray(labels)[finite]
+        x, y = x[finite], np.asarray(labels, dtype=np.int64)[finite]
         if len(x) == 0:
             raise ValueError("no segment with finite features to fit a skill classifier on")
         self.mean, self.scale = x.mean(0), x.std(0) + 1e-8
         x = (x - self.mean) / self.scale
-        y = np.asarray(labels, dtype=np.int64)
         n, d = x.shape
-        onehot = np.eye(int(y.max()) + 1)[y]
+        self.classes = int(y.max()) + 1  # labels 0 .. classes - 1
+        onehot = np.eye(self.classes)[y]
         # softmax cross-entropy has curvature at most X^T X / 2n (+ l2): 1 / that is safe;
         # at least 1 for the bias, whose curvature is at most 1/2 (constant features: 0)
         top = max(float(np.linalg.eigvalsh(x.T @ x / n)[-1]), 1.0)
         step = 1.0 / (0.5 * top + l2)
-        w, b = np.zeros((d, onehot.shape[1])), np.zeros(onehot.shape[1])
+        w, b = np.zeros((d, self.classes)), np.zeros(self.classes)
         for _ in range(steps):
             g = (_softmax(x @ w + b) - onehot) / n
             w -= step * (x.T @ g + l2 * w)

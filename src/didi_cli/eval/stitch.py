@@ -154,8 +154,7 @@ def stitch(store: Store, artifact: Artifact, text: str, config: StitchConfig) ->
 class _Reference:
     """The stand-alone behaviour of every skill: windows, labels and what moving means."""
 
-    classifier: M.SkillClassifier
-    skills: int
+    classifier: M.SkillClassifier  # fitted on every skill's windows (build checks)
     std: npt.NDArray[np.float64]
     window: int  # states per window
     accuracy: float  # the classifier on held-out stand-alone start states
@@ -195,8 +194,7 @@ class _Reference:
         accuracy = M.heldout_accuracy(x, y, g)
         movement = float(np.median(moves)) if moves else 0.0
         std64 = np.asarray(std, dtype=np.float64)
-        classifier = M.SkillClassifier(x, y)
-        return cls(classifier, behaviour.num_skills, std64, window, accuracy, movement)
+        return cls(M.SkillClassifier(x, y), std64, window, accuracy, movement)
 
     def classify(self, windows: list[npt.NDArray[np.floating]], stride: int) -> np.ndarray:
         q = np.stack([M.skill_features(w, self.std, stride) for w in windows])
@@ -237,7 +235,7 @@ def _judge(
             stretches.append({"skill": s.skill, "steps": s.steps, "reached": False})
             continue
         predicted = reference.classify(windows, config.stride)
-        counts = np.bincount(predicted, minlength=reference.skills)
+        counts = np.bincount(predicted, minlength=reference.classifier.classes)
         stretches.append(
             {
                 "skill": s.skill,
