@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import sys
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -20,6 +21,18 @@ try:  # the pymunk-6 compatibility run in CI tests the envs without torch
     torch.set_num_threads(1)  # test models are tiny: extra threads only add contention
 except ImportError:
     pass
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _private_cache(tmp_path_factory: pytest.TempPathFactory) -> Iterator[None]:
+    """didi remembers verified files in a cache; the tests keep theirs out of the home."""
+    old = os.environ.get("DIDI_CACHE")
+    os.environ["DIDI_CACHE"] = str(tmp_path_factory.mktemp("didi-cache"))
+    yield
+    if old is None:
+        del os.environ["DIDI_CACHE"]
+    else:
+        os.environ["DIDI_CACHE"] = old
 
 
 @dataclass

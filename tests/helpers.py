@@ -68,9 +68,12 @@ def write_zarr(path: Path, state: np.ndarray, action: np.ndarray, episode_ends: 
     import zarr
 
     group = zarr.open_group(str(path), mode="w", zarr_format=2)
-    group.create_array("data/state", data=state)
-    group.create_array("data/action", data=action)
-    group.create_array("meta/episode_ends", data=episode_ends)
+    # every chunk written, as Diffusion Policy's zarr-2 stores have them (zarr 3 leaves out
+    # chunks equal to the fill value unless told otherwise)
+    every = {"write_empty_chunks": True}
+    group.create_array("data/state", data=state, config=every)
+    group.create_array("data/action", data=action, config=every)
+    group.create_array("meta/episode_ends", data=episode_ends, config=every)
     return path
 
 

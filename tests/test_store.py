@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from didi_cli.errors import StoreError, UsageError
+from didi_cli.errors import IntegrityError, StoreError, UsageError
 from didi_cli.store import MANIFEST, Parent, Store, sha256_file
 
 
@@ -72,7 +72,7 @@ def test_verify_detects_tampering(tmp_path: Path) -> None:
     artifact = store.resolve("dataset/toy")
     artifact.verify()
     (artifact.path / "data.txt").write_text("tampered")
-    with pytest.raises(StoreError, match="does not match its sha256"):
+    with pytest.raises(IntegrityError, match="does not match its sha256"):
         artifact.verify()
 
 

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
-__version__ = "0.1.0"
+from didi_cli.version import __version__
+
 __all__ = ["Skills", "__version__", "load_skills"]
 
 if TYPE_CHECKING:

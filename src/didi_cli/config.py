@@ -23,9 +23,12 @@ class Config(BaseModel):
     """Base of every component's config: unknown keys are errors, values are immutable.
 
     Numbers given for text fields are taken as text, so ``--set shape=7`` means "7".
+    Floats are finite: ``inf`` or ``nan`` is refused.
     """
 
-    model_config = ConfigDict(extra="forbid", frozen=True, coerce_numbers_to_str=True)
+    model_config = ConfigDict(
+        extra="forbid", frozen=True, coerce_numbers_to_str=True, allow_inf_nan=False
+    )
 
 
 def parse_set(items: Sequence[str]) -> dict[str, Any]:
@@ -71,10 +74,19 @@ def load_toml(path: Path) -> dict[str, Any]:
             + ", ".join(shipped_configs()),
         )
     try:
-        return tomllib.loads(path.read_text())
+        return tomllib.loads(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError:
+        raise UsageError(
+            f"config file {path} is not UTF-8 text", hint="save it as UTF-8 TOML"
+        ) from None
     except tomllib.TOMLDecodeError as exc:
         raise UsageError(
             f"config file {path} is not valid TOML ({exc})", hint="fix the file"
+        ) from None
+    except OSError as exc:
+        raise UsageError(
+            f"config file {path} cannot be read ({exc.strerror})",
+            hint="check the file and its permissions",
         ) from None
 
 
@@ -115,4 +127,7 @@ def usage_error_from(exc: ValidationError, model: type[BaseModel]) -> UsageError
     valid = ", ".join(model.model_fields)
     if err["type"] == "extra_forbidden":
         return UsageError(f"unknown config key '{key}'", hint=f"valid keys are: {valid}")
-    return UsageError(f"config key '{key}': {err['msg']}", hint=f"valid keys are: {valid}")
+    message = str(err["msg"]).removeprefix("Value error, ")
+    if not key:  # a rule across several keys
+        return UsageError(f"config: {message}", hint="change one of the keys it names")
+    return UsageError(f"config key '{key}': {message}", hint=f"valid keys are: {valid}")

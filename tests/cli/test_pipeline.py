@@ -282,8 +282,9 @@ def test_a_run_stays_held_until_it_is_published(
     didi: Didi, store: Path, prior: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     from didi_cli.train import didi as didi_training
+    from didi_cli.train.loop import lock_file
 
-    lock = store / ".runs" / "skills-held.lock"
+    lock = lock_file(store / ".runs" / "skills-held")
     seen: dict[str, bool] = {}
     original = didi_training.publish
 

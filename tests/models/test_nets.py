@@ -16,5 +16,5 @@ def test_unet_maps_segments_to_segments_and_uses_the_condition() -> None:
 
 
 def test_unet_rejects_a_horizon_it_cannot_halve() -> None:
-    with pytest.raises(ValueError, match="divisible by 4"):
+    with pytest.raises(ValueError, match="use a multiple of 4"):
         TemporalUNet(in_dim=2, out_dim=2, cond_dim=4, horizon=10, channels=8, dim_mults=(1, 2, 4))

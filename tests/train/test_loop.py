@@ -10,7 +10,7 @@ import torch
 from torch import nn
 
 from didi_cli.errors import UsageError
-from didi_cli.train.loop import hold_run, train
+from didi_cli.train.loop import hold_run, lock_file, train
 
 
 class _Tiny:
@@ -56,7 +56,7 @@ def test_a_run_held_by_another_process_is_left_alone(tmp_path: Path) -> None:
     directory = tmp_path / ".runs" / "prior-x"
     directory.mkdir(parents=True)
     (directory / "checkpoint.pt").write_bytes(b"the other process's")
-    with (tmp_path / ".runs" / "prior-x.lock").open("a+") as other:
+    with lock_file(directory).open("a+") as other:
         fcntl.flock(other, fcntl.LOCK_EX | fcntl.LOCK_NB)
         other.write("4242")
         other.flush()

@@ -5,9 +5,18 @@ from __future__ import annotations
 from typing import Annotated
 
 import typer
+from rich.markup import escape
 from rich.table import Column, Table
 
-from didi_cli.cli.common import JsonOpt, StoreOpt, emit_json, open_store, resolve, stdout
+from didi_cli.cli.common import (
+    JsonOpt,
+    StoreOpt,
+    emit_json,
+    open_store,
+    resolve,
+    stderr,
+    stdout,
+)
 from didi_cli.store import Manifest
 
 _HEADLINE = ("episodes", "transitions", "obs_dim", "act_dim")
@@ -21,9 +30,17 @@ def list_artifacts(
     json_: JsonOpt = False,
 ) -> None:
     """List the artifacts in the store."""
-    manifests = open_store(store).list(kind)
+    manifests, damaged = open_store(store).scan(kind)
+    for problem in damaged:
+        stderr.print(f"[yellow]warning:[/yellow] {escape(problem.one_line())}", soft_wrap=True)
     if json_:
-        emit_json({"artifact": None, "artifacts": [_summary(m) for m in manifests]})
+        emit_json(
+            {
+                "artifact": None,
+                "artifacts": [_summary(m) for m in manifests],
+                "damaged": [problem.one_line() for problem in damaged],
+            }
+        )
         return
     if not manifests:
         stdout.print("the store is empty" if kind is None else f"no {kind} artifacts")

@@ -85,12 +85,18 @@ def read_piped_ref() -> str:
         ) from None
     ref = obj.get("artifact") if isinstance(obj, dict) else None
     if not ref:
-        err = obj.get("error", {}).get("message") if isinstance(obj, dict) else None
-        reason = f" (it failed: {err})" if err else ""
+        error = obj.get("error") if isinstance(obj, dict) else None
+        err = error.get("message") if isinstance(error, dict) else error
+        reason = f" (it failed: {err})" if isinstance(err, str) and err else ""
         raise UsageError(
             f"the previous command produced no artifact{reason}", hint="fix that command first"
         )
-    return str(ref)
+    if not isinstance(ref, str):
+        raise UsageError(
+            'standard input\'s "artifact" is not a reference',
+            hint="pipe in the output of a didi command run with --json",
+        )
+    return ref
 
 
 def resolve(store: Store, ref: str) -> Artifact:

@@ -9,9 +9,9 @@ import sys
 
 from rich.table import Table
 
-from didi_cli import __version__
 from didi_cli.cli.common import JsonOpt, StoreOpt, emit_json, stdout
 from didi_cli.store import Store, default_root
+from didi_cli.version import __version__
 
 _PACKAGES = (
     "torch",

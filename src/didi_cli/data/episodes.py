@@ -8,6 +8,8 @@ generated transition) live in a separate ``EvalLabels`` object and a separate HD
 
 from __future__ import annotations
 
+import math
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -210,6 +212,100 @@ def first_line(exc: BaseException) -> str:
     return str(exc).splitlines()[0] if str(exc) else type(exc).__name__
 
 
+def available_memory() -> int:
+    """Bytes of memory available to a new allocation (MemAvailable), or a large number
+    where the platform does not say."""
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return int(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+    except (OSError, ValueError, AttributeError):
+        return 1 << 62
+
+
+def check_array(
+    shape: tuple[int, ...], dtype: np.dtype[Any], *, name: str, source: str, memory: int
+) -> None:
+    """Refuses an array that is not numeric, has no rows, or would not fit in ``memory``
+    bytes once read (as float32 beside its stored form)."""
+    if len(shape) == 0:
+        raise DataError(
+            f"{source}: '{name}' is a scalar, not an array of one row per transition",
+            hint="store one row per transition",
+        )
+    if dtype.kind == "c":
+        raise DataError(
+            f"{source}: '{name}' holds complex numbers; didi would lose their imaginary part",
+            hint="store real values (for example the real and imaginary parts as columns)",
+        )
+    if dtype.kind not in "biuf":
+        raise DataError(
+            f"{source}: '{name}' holds {dtype} values, not numbers",
+            hint="store numeric arrays (float, int or bool)",
+        )
+    count = math.prod(shape)
+    needed = count * dtype.itemsize + count * 4
+    if needed > memory:
+        raise DataError(
+            f"{source}: '{name}' declares shape {shape} ({needed / 1e9:.1f} GB to read), more "
+            f"than the {memory / 1e9:.1f} GB of memory available",
+            hint="check the file (a damaged header can declare any size) or use a bigger machine",
+        )
+
+
+def read_h5_array(group: Any, name: str, *, source: str, memory: int | None = None) -> np.ndarray:
+    """``group[name]`` read whole, after checking that it is a numeric dataset whose data
+    the file actually holds (a chunk never written reads as zeros) and that fits in memory."""
+    import h5py
+
+    if name not in group:
+        raise DataError(f"{source} lacks '{name}'", hint="the file is incomplete")
+    item = group[name]
+    if not isinstance(item, h5py.Dataset):
+        kind = "a group" if isinstance(item, h5py.Group) else "not a dataset"
+        raise DataError(
+            f"{source}: '{name}' is {kind}, not an array", hint="store it as an HDF5 dataset"
+        )
+    check_array(
+        tuple(item.shape),
+        item.dtype,
+        name=name,
+        source=source,
+        memory=available_memory() if memory is None else memory,
+    )
+    _check_allocated(item, name=name, source=source)
+    try:
+        return np.asarray(item[()])
+    except (OSError, ValueError, TypeError) as exc:
+        raise DataError(
+            f"{source}: '{name}' could not be read ({first_line(exc)})",
+            hint="the file is truncated or corrupt: download or export it again",
+        ) from None
+
+
+def _check_allocated(item: Any, *, name: str, source: str) -> None:
+    if item.size == 0:
+        return
+    if item.chunks is not None:
+        expected = math.prod(-(-n // c) for n, c in zip(item.shape, item.chunks, strict=True))
+        stored = item.id.get_num_chunks()
+        if stored < expected:
+            raise DataError(
+                f"{source}: '{name}' is missing {expected - stored} of its {expected} chunks",
+                hint="the file is truncated or damaged: download or export it again",
+            )
+    elif item.compression is None and item.id.get_storage_size() < item.nbytes:
+        raise DataError(
+            f"{source}: '{name}' declares {item.nbytes} bytes but the file holds "
+            f"{item.id.get_storage_size()}",
+            hint="the file is truncated or damaged: download or export it again",
+        )
+
+
 def read_episodes(path: Path) -> Episodes:
     """Reads and validates the canonical arrays. Never reads 'infos/'."""
     with open_h5(path) as f:
@@ -219,13 +315,7 @@ def read_episodes(path: Path) -> Episodes:
                 f"{path} lacks the key(s) {', '.join(missing)}",
                 hint=f"a didi dataset file holds {', '.join(CANONICAL_KEYS)}",
             )
-        try:
-            arrays = {k: f[k][()] for k in CANONICAL_KEYS}
-        except OSError as exc:
-            raise DataError(
-                f"{path} could not be read ({first_line(exc)})",
-                hint="the file is truncated or corrupt: download or export it again",
-            ) from None
+        arrays = {k: read_h5_array(f, k, source=str(path)) for k in CANONICAL_KEYS}
     episodes = Episodes(
         observations=_as_2d(np.asarray(arrays["observations"])),
         actions=_as_2d(np.asarray(arrays["actions"])),

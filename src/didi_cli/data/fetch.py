@@ -10,7 +10,6 @@ from typing import Any
 
 import numpy as np
 
-from didi_cli import __version__
 from didi_cli import config as cfg
 from didi_cli.data.download import Progress, download
 from didi_cli.data.episodes import Episodes, EvalLabels, write_episodes
@@ -19,6 +18,7 @@ from didi_cli.data.registry import DatasetEntry, load_registry
 from didi_cli.data.stats import summarize
 from didi_cli.errors import IntegrityError, UsageError
 from didi_cli.store import Artifact, Parent, Store, check_name, sha256_tree
+from didi_cli.version import __version__
 
 DATA_FILE = "data.h5"
 Log = Callable[[str], None]

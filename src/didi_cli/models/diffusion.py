@@ -18,14 +18,14 @@ and on this one they leave its skills alike (same round).
 from __future__ import annotations
 
 import math
-from typing import Literal
+from typing import Any, Literal
 
 import torch
-from pydantic import Field
+from pydantic import Field, model_validator
 from torch import nn
 
 from didi_cli.config import Config
-from didi_cli.models.nets import SinusoidalEmbedding, TemporalUNet
+from didi_cli.models.nets import SinusoidalEmbedding, TemporalUNet, unet_problem
 from didi_cli.models.normalizer import Normalizer
 
 
@@ -55,6 +55,29 @@ class PriorConfig(Config):
     vae_hidden: int = Field(default=512, gt=0)
     kl_weight: float = Field(default=0.05, ge=0.0)  # a decoder variance of 0.025 per element
     seed: int = 0
+
+    @model_validator(mode="before")
+    @classmethod
+    def _default_sample_steps(cls, data: Any) -> Any:
+        # the default number of DDIM steps is at most the number of diffusion steps
+        if isinstance(data, dict) and "sample_steps" not in data:
+            steps = data.get("diffusion_steps")
+            if isinstance(steps, int) and 1 < steps < 20:
+                return {**data, "sample_steps": steps}
+        return data
+
+    @model_validator(mode="after")
+    def _buildable(self) -> PriorConfig:
+        if self.model == "diffusion":
+            problem = unet_problem(self.channels, self.dim_mults, self.horizon)
+            if problem:
+                raise ValueError(problem)
+            if self.sample_steps > self.diffusion_steps:
+                raise ValueError(
+                    f"sample_steps ({self.sample_steps}) cannot exceed diffusion_steps "
+                    f"({self.diffusion_steps})"
+                )
+        return self
 
 
 def cosine_alphas_cumprod(steps: int, s: float = 0.008) -> torch.Tensor:

@@ -82,6 +82,25 @@ class _Upsample(nn.Sequential):
         )
 
 
+def unet_problem(
+    channels: int, dim_mults: tuple[int, ...], horizon: int | None = None
+) -> str | None:
+    """What makes a U-Net of these settings impossible to build or run, or None."""
+    if not dim_mults or any(m < 1 for m in dim_mults):
+        return f"dim_mults must be one or more positive integers, got {list(dim_mults)}"
+    if channels < 2 or channels % 2:
+        return f"channels must be an even number of at least 2, got {channels}"
+    factor = 2 ** (len(dim_mults) - 1)
+    if horizon is not None and horizon % factor:
+        fits = [h for h in range(factor, 4 * factor + 1, factor)]
+        return (
+            f"horizon {horizon} does not halve {len(dim_mults) - 1} times for dim_mults "
+            f"{list(dim_mults)}: use a multiple of {factor} ({', '.join(map(str, fits))}, ...) "
+            "or fewer dim_mults"
+        )
+    return None
+
+
 class TemporalUNet(nn.Module):
     """A 1-D U-Net over the horizon, conditioned on one embedding vector per sample.
 
@@ -101,11 +120,9 @@ class TemporalUNet(nn.Module):
         kernel: int = 5,
     ) -> None:
         super().__init__()
-        factor = 2 ** (len(dim_mults) - 1)
-        if horizon % factor:
-            raise ValueError(
-                f"horizon {horizon} must be divisible by {factor} for dim_mults {dim_mults}"
-            )
+        problem = unet_problem(channels, dim_mults, horizon)
+        if problem:
+            raise ValueError(problem)
         widths = [in_dim, *(channels * m for m in dim_mults)]
         pairs = list(itertools.pairwise(widths))
         self.down = nn.ModuleList()

@@ -34,12 +34,13 @@ from typing import Literal
 import numpy as np
 import torch
 import torch.nn.functional as F
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from didi_cli.config import Config
 from didi_cli.data.windows import make_segments
 from didi_cli.errors import UsageError
 from didi_cli.models.diffusion import DiffusionPrior
+from didi_cli.models.nets import unet_problem
 from didi_cli.models.normalizer import Normalizer
 from didi_cli.models.skills import (
     DiscFeature,
@@ -50,12 +51,13 @@ from didi_cli.models.skills import (
 )
 from didi_cli.models.vae import TrajectoryVAE
 from didi_cli.planner import PlannerConfig, require_reward
-from didi_cli.store import Artifact, Store
+from didi_cli.store import Artifact, Store, check_name
 from didi_cli.train.baselines import ImitationObjective, assign, segment_clusters
 from didi_cli.train.loop import (
     Progress,
+    finished_run,
     hold_run,
-    load_weights,
+    load_into,
     publish,
     resolve_device,
     run_dir,
@@ -161,6 +163,17 @@ class SkillConfig(Config):
     guide: str | None = None  # diffuser: the DIDI skills artifact whose discriminator guides
     planner: PlannerConfig = PlannerConfig()  # diffuser: the planner's settings
     seed: int = 0
+
+    @model_validator(mode="after")
+    def _buildable(self) -> SkillConfig:
+        problem = unet_problem(self.channels, self.dim_mults)
+        if problem:
+            raise ValueError(problem)
+        if self.noise_low > self.noise_high:
+            raise ValueError(
+                f"noise_low ({self.noise_low}) cannot exceed noise_high ({self.noise_high})"
+            )
+        return self
 
 
 # which prior each method distils (None: the prior's dataset and normaliser only)
@@ -489,28 +502,50 @@ def train_skills(
             hint="pass --prior prior/NAME",
         )
     suffix = "" if config.method == "didi" else f"-{config.method}"
-    name = name or prior_artifact.manifest.name + suffix
+    name = check_name(name or prior_artifact.manifest.name + suffix)
     if config.method == "diffuser":
         return _publish_planner(store, prior_artifact, config, name)
     directory = run_dir(store, "skills", name)
+    # everything that can refuse the inputs runs before the run's lock and directory exist
+    dev = resolve_device(device)
+    seed_everything(config.seed)  # building the prior draws (then discards) an init
+    prior = load_prior(prior_artifact)
+    # the reward-guided single policy is DIDI's objective with one skill: the same prior and
+    # reward terms, no diversity term (log q(z | tau) = 0 with one z)
+    guided_single = config.method == "single" and config.reward_weight > 0
+    wanted = "diffusion" if guided_single else PRIOR_MODEL[config.method]
+    model = "vae" if isinstance(prior, TrajectoryVAE) else "diffusion"
+    if wanted is not None and model != wanted:
+        raise UsageError(
+            f"method {config.method} distils a {wanted} prior; {prior_artifact.ref} is {model}",
+            hint=f"train one with didi train-prior --set model={wanted}",
+        )
+    obs_dim, act_dim, horizon = prior.obs_dim, prior.act_dim, prior.config.horizon
+    problem = unet_problem(config.channels, config.dim_mults, horizon)
+    if problem:
+        raise UsageError(f"config: {problem} (the prior's horizon)", hint="change dim_mults")
+    if isinstance(prior, DiffusionPrior):
+        for key in ("bank_steps", "target_steps"):
+            if getattr(config, key) <= prior.num_steps:
+                continue
+            if key not in config.model_fields_set:  # a default: as many as the prior has
+                config = config.model_copy(update={key: prior.num_steps})
+            else:
+                raise UsageError(
+                    f"config key '{key}' ({getattr(config, key)}) exceeds the prior's "
+                    f"diffusion_steps ({prior.num_steps})",
+                    hint=f"use --set {key}=N with N <= {prior.num_steps}",
+                )
+    pc = prior_artifact.manifest.config
+    dataset = store.resolve(str(pc["dataset"]))
+    view = open_dataset(dataset, float(pc["val_fraction"]), int(pc["seed"]))
     with hold_run(directory):  # from before the bank is sampled to the publish
-        dev = resolve_device(device)
-        seed_everything(config.seed)
-        prior = load_prior(prior_artifact).to(dev).requires_grad_(False)
-        # the reward-guided single policy is DIDI's objective with one skill: the same prior and
-        # reward terms, no diversity term (log q(z | tau) = 0 with one z)
-        guided_single = config.method == "single" and config.reward_weight > 0
-        wanted = "diffusion" if guided_single else PRIOR_MODEL[config.method]
-        model = "vae" if isinstance(prior, TrajectoryVAE) else "diffusion"
-        if wanted is not None and model != wanted:
-            raise UsageError(
-                f"method {config.method} distils a {wanted} prior; {prior_artifact.ref} is {model}",
-                hint=f"train one with didi train-prior --set model={wanted}",
-            )
-        pc = prior_artifact.manifest.config
-        dataset = store.resolve(str(pc["dataset"]))
-        view = open_dataset(dataset, float(pc["val_fraction"]), int(pc["seed"]))
-        obs_dim, act_dim, horizon = prior.obs_dim, prior.act_dim, prior.config.horizon
+        done = finished_run(store, "skills", name, directory)
+        if done is not None:
+            shutil.rmtree(directory, ignore_errors=True)
+            if resume:  # the run asked for was published before its directory was removed
+                return done
+        prior = prior.to(dev).requires_grad_(False)
         if config.method == "single":
             config = config.model_copy(update={"skills": 1})
         policy = SkillPolicy(
@@ -705,7 +740,7 @@ def load_policy(artifact: Artifact) -> SkillPolicy:
         dim_mults=tuple(int(m) for m in c["dim_mults"]),
         residual=bool(c.get("policy_residual", False)),
     )
-    policy.load_state_dict(load_weights(artifact.file(POLICY_FILE)))
+    load_into(policy, artifact.file(POLICY_FILE))
     return policy.eval()
 
 
@@ -716,7 +751,7 @@ def load_executor(artifact: Artifact) -> InverseDynamics | None:
     if c.get("act_by", "plan") != "inverse-dynamics":
         return None
     idm = InverseDynamics(int(c["obs_dim"]), int(c["act_dim"]), int(c["idm_lookahead"]))
-    idm.load_state_dict(load_weights(artifact.file(INVERSE_DYNAMICS_FILE)))
+    load_into(idm, artifact.file(INVERSE_DYNAMICS_FILE))
     return idm.eval()
 
 
@@ -733,7 +768,7 @@ def load_discriminator(artifact: Artifact) -> Discriminator:
         with_actions=bool(c.get("disc_actions", False)),
         feature=c.get("disc_feature", "displacement"),
     )
-    disc.load_state_dict(load_weights(artifact.file(DISCRIMINATOR_FILE)))
+    load_into(disc, artifact.file(DISCRIMINATOR_FILE))
     return disc.eval()
 
 
@@ -745,5 +780,5 @@ def load_reward(artifact: Artifact) -> RewardModel | None:
     reward = RewardModel(
         int(c["horizon"]), int(c["obs_dim"]), int(c["act_dim"]), int(c["disc_hidden"])
     )
-    reward.load_state_dict(load_weights(artifact.file(REWARD_FILE)))
+    load_into(reward, artifact.file(REWARD_FILE))
     return reward.eval()

@@ -5,19 +5,26 @@ steps already taken, so a schedule resumes where it stopped); the loop
 owns everything else. A run lives in ``<store>/.runs/<kind>-<name>/`` until it finishes
 and is published as an artifact; killing it at any moment leaves the last checkpoint
 (written aside, then renamed) and never touches a published artifact. One process at a
-time holds a run (``hold_run``: ``<kind>-<name>.lock`` beside it) from before its first
+time holds a run (``hold_run``: ``.<kind>-<name>.lock`` beside it) from before its first
 step until it is published: a second one would delete or overwrite the first's checkpoint,
-or the finished run before it is published.
+or the finished run before it is published. Each run has an id (``run.json``) that its
+published manifest records, so a run killed after its publish and before its directory
+was removed is recognised as finished instead of being published twice.
+
+A step whose metrics are NaN or infinite stops the run before anything is checkpointed
+or published: the last good checkpoint stays.
 """
 
 from __future__ import annotations
 
 import csv
 import fcntl
+import json
 import math
 import os
 import shutil
 import time
+import uuid
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -27,11 +34,13 @@ from typing import Any, Protocol
 import torch
 from torch import nn
 
-from didi_cli.errors import DidiError, ExitCode, UsageError
-from didi_cli.store import Store
+from didi_cli.data.episodes import first_line
+from didi_cli.errors import DidiError, ExitCode, StoreError, UsageError
+from didi_cli.store import Artifact, Store, check_name, writing
 
 CHECKPOINT = "checkpoint.pt"
 METRICS = "metrics.csv"
+RUN_FILE = "run.json"
 
 
 class Objective(Protocol):
@@ -47,6 +56,10 @@ class Interrupted(DidiError):
     code = ExitCode.INTERRUPTED
 
 
+class Diverged(UsageError):
+    """A loss or metric became NaN or infinite: almost always a setting (the learning rate)."""
+
+
 @dataclass
 class RunResult:
     run_dir: Path
@@ -54,6 +67,7 @@ class RunResult:
     final: dict[str, float]
     resumed_from: int
     seconds: float
+    run_id: str = ""
     history: list[tuple[int, str, float]] = field(default_factory=list)
 
 
@@ -61,7 +75,32 @@ Progress = Callable[[int, int, dict[str, float]], None]
 
 
 def run_dir(store: Store, kind: str, name: str) -> Path:
-    return store.root / ".runs" / f"{kind}-{name}"
+    """Where the run that will publish ``kind/name`` keeps its checkpoint and metrics."""
+    return store.inside(".runs", f"{check_name(kind, 'kind')}-{check_name(name)}")
+
+
+def finished_run(store: Store, kind: str, name: str, directory: Path) -> Artifact | None:
+    """The published version of the run in ``directory``, when it was published already
+    (a process killed between its publish and the removal of its run directory)."""
+    run_id = _run_id(directory)
+    if run_id is None:
+        return None
+    for version in reversed(store.versions(kind, name)):
+        try:
+            artifact = store.resolve(f"{kind}/{name}@v{version}")
+        except StoreError:
+            continue
+        if artifact.manifest.info.get("run_id") == run_id:
+            return artifact
+    return None
+
+
+def _run_id(directory: Path) -> str | None:
+    try:
+        value = json.loads((directory / RUN_FILE).read_text()).get("run_id")
+    except (OSError, ValueError, AttributeError):
+        return None
+    return str(value) if value else None
 
 
 def set_learning_rate(
@@ -105,19 +144,23 @@ def train(
             f"an unfinished run is waiting in {directory}",
             hint="add --resume to continue it, or --fresh to discard it and start over",
         )
-    if resume:
-        if not ckpt_path.exists():
-            raise UsageError(f"nothing to resume in {directory}", hint="run without --resume")
-        start = _load_checkpoint(objective, ckpt_path, config)
-        _truncate_metrics(directory / METRICS, start)
-    else:
-        shutil.rmtree(directory, ignore_errors=True)
-    directory.mkdir(parents=True, exist_ok=True)
+    # --resume with no checkpoint (killed before the first one) starts the run afresh:
+    # a script that always passes --resume gets the same weights either way
+    resuming = resume and ckpt_path.exists()
+    with writing(directory.parent):
+        if resuming:
+            start = _load_checkpoint(objective, ckpt_path, config)
+            _truncate_metrics(directory / METRICS, start)
+        else:
+            shutil.rmtree(directory, ignore_errors=True)
+            directory.mkdir(parents=True, exist_ok=True)
+            _write_atomic(directory / RUN_FILE, json.dumps({"run_id": uuid.uuid4().hex}) + "\n")
+        run_id = _run_id(directory) or ""
     began = time.monotonic()
     final: dict[str, float] = {}
     step = start
     board = _tensorboard(directory / "tensorboard")
-    with (directory / METRICS).open("a", newline="") as handle:
+    with writing(directory.parent), (directory / METRICS).open("a", newline="") as handle:
         writer = csv.writer(handle)
         if start == 0:
             writer.writerow(["step", "name", "value"])
@@ -132,6 +175,7 @@ def train(
         try:
             while step < steps:
                 metrics = objective.step(step)
+                _check_finite(metrics, step + 1, ckpt_path, handle)
                 step += 1
                 final.update(metrics)
                 if step % log_every == 0 or step == steps:
@@ -141,6 +185,7 @@ def train(
                     with torch.no_grad():
                         val = objective.validate()
                     _set_mode(objective, train=True)
+                    _check_finite(val, step, ckpt_path, handle)
                     final.update(val)
                     log(val)
                 if step % checkpoint_every == 0 and step < steps:
@@ -158,14 +203,46 @@ def train(
     if board is not None:
         board.close()
     _set_mode(objective, train=False)
-    return RunResult(directory, step, final, start, time.monotonic() - began)
+    return RunResult(directory, step, final, start, time.monotonic() - began, run_id)
+
+
+def _check_finite(metrics: dict[str, float], step: int, ckpt_path: Path, handle: Any) -> None:
+    bad = next((k for k, v in metrics.items() if not math.isfinite(v)), None)
+    if bad is None:
+        return
+    handle.flush()
+    kept = (
+        f"the checkpoint of step {_checkpoint_step(ckpt_path)} is kept"
+        if ckpt_path.exists()
+        else "nothing was checkpointed"
+    )
+    raise Diverged(
+        f"training diverged at step {step}: {bad} is {metrics[bad]}; nothing was published "
+        f"and {kept}",
+        hint="lower learning_rate (or check the data for extreme values) and run again "
+        "with --fresh",
+    )
+
+
+def _checkpoint_step(path: Path) -> int:
+    try:
+        return int(torch.load(path, map_location="cpu", weights_only=True)["step"])
+    except Exception:  # only for the message: a damaged checkpoint says so on --resume
+        return -1
+
+
+def lock_file(directory: Path) -> Path:
+    """The run's lock: beside its directory, named so that no artifact name can clash."""
+    return directory.with_name(f".{directory.name}.lock")
 
 
 @contextmanager
 def hold_run(directory: Path) -> Iterator[None]:
     """Holds the run's lock file: a usage error if another process holds it."""
-    directory.parent.mkdir(parents=True, exist_ok=True)
-    with directory.with_name(directory.name + ".lock").open("a+") as handle:
+    with writing(directory.parent):
+        directory.parent.mkdir(parents=True, exist_ok=True)
+        handle = lock_file(directory).open("a+")
+    with handle:
         try:
             fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -208,12 +285,26 @@ def _save_checkpoint(objective: Objective, path: Path, step: int, config: dict[s
         "rng": torch.get_rng_state(),  # training draws all its randomness from torch
     }
     tmp = path.with_suffix(".tmp")
-    torch.save(state, tmp)
+    with writing(path.parent):
+        torch.save(state, tmp)
+        os.replace(tmp, path)
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(text)
     os.replace(tmp, path)
 
 
 def _load_checkpoint(objective: Objective, path: Path, config: dict[str, Any]) -> int:
-    state = torch.load(path, map_location="cpu", weights_only=True)
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+        state["step"], state["config"], state["modules"], state["optimizers"], state["rng"]
+    except Exception as exc:  # torch raises many types for a cut or foreign file
+        raise StoreError(
+            f"the checkpoint {path} is damaged ({type(exc).__name__})",
+            hint="run again with --fresh to start over",
+        ) from None
     saved = {k: v for k, v in state["config"].items() if k != "steps"}
     wanted = {k: v for k, v in config.items() if k != "steps"}
     if saved != wanted:
@@ -231,20 +322,37 @@ def _load_checkpoint(objective: Objective, path: Path, config: dict[str, Any]) -
 
 
 def _truncate_metrics(path: Path, step: int) -> None:
-    """Drops rows logged after the checkpoint, so a resumed curve continues, not repeats."""
+    """Keeps the rows logged up to the checkpoint's step, so a resumed curve continues, not
+    repeats. Every such row was flushed before the checkpoint was written; a row after it
+    may have been cut by a kill (a line without its end), and goes with the rest."""
     if not path.exists():
         return
+    kept = ["step,name,value\r\n"]
     with path.open(newline="") as f:
-        rows = list(csv.reader(f))
-    kept = [rows[0]] + [r for r in rows[1:] if int(r[0]) <= step] if rows else []
-    with path.open("w", newline="") as f:
-        csv.writer(f).writerows(kept)
+        for line in f:
+            row = _metric_row(line)
+            if row is not None and row[0] <= step:
+                kept.append(line)
+    _write_atomic(path, "".join(kept))
+
+
+def _metric_row(line: str) -> tuple[int, str, float] | None:
+    """One complete ``step,name,value`` line of the metrics CSV, else None."""
+    if not line.endswith("\n"):
+        return None  # cut by a kill in the middle of a write
+    fields = next(csv.reader([line]), [])
+    if len(fields) != 3:
+        return None
+    try:
+        return int(fields[0]), fields[1], float(fields[2])
+    except ValueError:
+        return None  # the header, or a damaged row
 
 
 def read_metrics(path: Path) -> list[tuple[int, str, float]]:
+    """The (step, name, value) rows of a metrics CSV; a row cut by a kill is skipped."""
     with path.open(newline="") as f:
-        rows = list(csv.reader(f))[1:]
-    return [(int(s), n, float(v)) for s, n, v in rows]
+        return [row for line in f if (row := _metric_row(line)) is not None]
 
 
 def resolve_device(device: str) -> torch.device:
@@ -284,11 +392,41 @@ def publish(
         draft.info = {
             "train_seconds": round(result.seconds, 1),
             "resumed_from_step": result.resumed_from,
+            "run_id": result.run_id,
             **(info or {}),
         }
     shutil.rmtree(result.run_dir, ignore_errors=True)
     return draft.artifact
 
 
+def load_into(module: nn.Module, path: Path) -> nn.Module:
+    """Loads the state dict at ``path`` into ``module``; one that does not fit it (other
+    keys or shapes) is a damaged artifact."""
+    try:
+        module.load_state_dict(load_weights(path))
+    except RuntimeError as exc:
+        raise StoreError(
+            f"{path} is damaged: its weights do not fit the model its manifest describes "
+            f"({first_line(exc)[:200]})",
+            hint="fetch or train the artifact again",
+        ) from None
+    return module
+
+
 def load_weights(path: Path) -> dict[str, torch.Tensor]:
-    return torch.load(path, map_location="cpu", weights_only=True)
+    """A state dict saved by didi; a damaged or foreign file is a damaged artifact."""
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise StoreError(f"{path} is missing", hint="fetch or train the artifact again") from None
+    except Exception as exc:  # torch raises many types (and pickle's) for a bad file
+        raise StoreError(
+            f"{path} is damaged: not a weights file didi wrote ({type(exc).__name__})",
+            hint="fetch or train the artifact again",
+        ) from None
+    if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
+        raise StoreError(
+            f"{path} is damaged: it holds no state dict of tensors",
+            hint="fetch or train the artifact again",
+        )
+    return state

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import shutil
 from dataclasses import dataclass
 from typing import Any
 
@@ -11,15 +12,16 @@ import torch
 
 from didi_cli.data.episodes import Episodes, read_episodes
 from didi_cli.data.windows import Segments, make_segments, split_episodes
-from didi_cli.errors import UsageError
+from didi_cli.errors import DataError, UsageError
 from didi_cli.models.diffusion import DiffusionPrior, PriorConfig
 from didi_cli.models.normalizer import Normalizer
 from didi_cli.models.vae import TrajectoryVAE
-from didi_cli.store import Artifact, Store
+from didi_cli.store import Artifact, Store, check_name
 from didi_cli.train.loop import (
     Progress,
+    finished_run,
     hold_run,
-    load_weights,
+    load_into,
     publish,
     resolve_device,
     run_dir,
@@ -131,6 +133,12 @@ def open_dataset(artifact: Artifact, val_fraction: float, seed: int) -> DatasetV
         )
     episodes = read_episodes(artifact.file("data.h5"))
     train_ids, val_ids = split_episodes(episodes.num_episodes, val_fraction, seed)
+    if len(train_ids) < len(val_ids):
+        raise UsageError(
+            f"val_fraction {val_fraction} leaves {len(train_ids)} training episode(s) of "
+            f"{episodes.num_episodes} (validation takes {len(val_ids)})",
+            hint="use val_fraction <= 0.5, or 0 to train on every episode",
+        )
     return DatasetView(artifact, episodes, train_ids, val_ids)
 
 
@@ -147,15 +155,26 @@ def train_prior(
 ) -> Artifact:
     """Trains a prior on ``dataset`` and publishes ``prior/<name>`` (``<dataset>`` for a
     diffusion prior, ``<dataset>-vae`` for a VAE)."""
-    name = name or dataset.manifest.name + ("-vae" if config.model == "vae" else "")
+    name = check_name(name or dataset.manifest.name + ("-vae" if config.model == "vae" else ""))
     directory = run_dir(store, "prior", name)
+    # everything that can refuse the inputs runs before the run's lock and directory exist
+    dev = resolve_device(device)
+    view = open_dataset(dataset, config.val_fraction, config.seed)
+    segments = make_segments(view.episodes, config.horizon)
+    train_segments = segments.subset(view.train_ids)
+    if not len(train_segments.starts):
+        raise DataError(
+            f"no training episode of {dataset.ref} is as long as the horizon {config.horizon}",
+            hint="choose a shorter horizon, or val_fraction=0",
+        )
+    val_segments = segments.subset(view.val_ids) if len(view.val_ids) else None
     with hold_run(directory):
-        dev = resolve_device(device)
+        done = finished_run(store, "prior", name, directory)
+        if done is not None:
+            shutil.rmtree(directory, ignore_errors=True)
+            if resume:  # the run asked for was published before its directory was removed
+                return done
         seed_everything(config.seed)
-        view = open_dataset(dataset, config.val_fraction, config.seed)
-        segments = make_segments(view.episodes, config.horizon)
-        train_segments = segments.subset(view.train_ids)
-        val_segments = segments.subset(view.val_ids) if len(view.val_ids) else None
         model = build_prior(view.episodes.obs_dim, view.episodes.act_dim, config)
         model.normalizer.load_state_dict(Normalizer.fit(train_segments.rows).state_dict())
         model.to(dev)
@@ -216,7 +235,7 @@ def load_prior(artifact: Artifact) -> Prior:
         {k: v for k, v in c.items() if k in PriorConfig.model_fields}
     )
     model = build_prior(int(c["obs_dim"]), int(c["act_dim"]), config)
-    model.load_state_dict(load_weights(artifact.file(MODEL_FILE)))
+    load_into(model, artifact.file(MODEL_FILE))
     return model.eval()
 
 
