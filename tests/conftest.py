@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from didi_cli.cli import main
-from helpers import TINY_PRIOR, episode_arrays, write_d4rl
+from helpers import TINY_PRIOR, TINY_SKILLS, episode_arrays, write_d4rl
 
 try:  # the pymunk-6 compatibility run in CI tests the envs without torch
     import torch
@@ -86,13 +86,55 @@ def d4rl_file(tmp_path: Path) -> Iterator[tuple[Path, dict[str, np.ndarray]]]:
     yield write_d4rl(tmp_path / "toy-d4rl.hdf5", arrays), arrays
 
 
+def run_cli(*args: str, stdin: str | None = None) -> Result:
+    """The real entry point in-process, outside any test (for session fixtures)."""
+    import contextlib
+    import io
+
+    out, err = io.StringIO(), io.StringIO()
+    code = 0
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(sys, "argv", ["didi", *args])
+        if stdin is not None:
+            patch.setattr(sys, "stdin", io.StringIO(stdin))
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            try:
+                main()
+            except SystemExit as exc:
+                code = int(exc.code or 0)
+    return Result(code, out.getvalue(), err.getvalue())
+
+
+@pytest.fixture(scope="session")
+def trained(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A store trained once per session: dataset/push-t-mix@v1 (8 generated episodes),
+    prior/push-t-mix@v1 (tiny, 10 steps) and skills/push-t-mix@v1 (3 tiny skills, 4 steps).
+    Copy it (``copy_trained``) before changing anything in it."""
+    root = tmp_path_factory.mktemp("trained") / "store"
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv("DIDI_STORE", str(root))
+        data = run_cli("fetch-data", "push-t-mix", "--set", "episodes=8", "--json")
+        assert data.code == 0, data.stderr
+        prior = run_cli("train-prior", "--dataset", "-", "--steps", "10", "--json",
+                        *TINY_PRIOR, stdin=data.stdout)  # fmt: skip
+        assert prior.code == 0, prior.stderr
+        skills = run_cli("train-skills", "--prior", "prior/push-t-mix", "--skills", "3",
+                         "--steps", "4", *TINY_SKILLS)  # fmt: skip
+        assert skills.code == 0, skills.stderr
+    return root
+
+
+def copy_trained(trained: Path, store: Path, kinds: tuple[str, ...]) -> None:
+    """Copies the session's artifacts of ``kinds`` into ``store``."""
+    import shutil
+
+    for kind in kinds:
+        shutil.copytree(trained / kind, store / kind, dirs_exist_ok=True)
+
+
 @pytest.fixture
-def prior(didi: Callable[..., Result], store: Path) -> str:
-    """A tiny prior on 8 generated push-t-mix episodes: prior/push-t-mix@v1."""
-    data = didi("fetch-data", "push-t-mix", "--set", "episodes=8", "--json")
-    assert data.code == 0, data.stderr
-    trained = didi(
-        "train-prior", "--dataset", "-", "--steps", "10", "--json", *TINY_PRIOR, stdin=data.stdout
-    )
-    assert trained.code == 0, trained.stderr
-    return str(trained.json()["artifact"])
+def prior(trained: Path, store: Path) -> str:
+    """A tiny prior on 8 generated push-t-mix episodes: prior/push-t-mix@v1 (with its
+    dataset) in this test's store."""
+    copy_trained(trained, store, ("dataset", "prior"))
+    return "prior/push-t-mix@v1"

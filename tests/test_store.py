@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import errno
 import json
 import os
 import signal
@@ -142,3 +143,98 @@ def test_manifest_is_plain_json_with_required_fields(tmp_path: Path) -> None:
         "metrics",
     ):
         assert key in data
+
+
+def _rewrite_manifest(path: Path, **changes: object) -> None:
+    manifest = json.loads((path / MANIFEST).read_text())
+    (path / MANIFEST).write_text(json.dumps({**manifest, **changes}))
+
+
+@pytest.mark.parametrize(
+    "changes",
+    [{"name": "../../victim"}, {"name": "other"}, {"kind": "prior"}, {"version": 2},
+     {"version": 0}, {"name": "x" * 101}, {"files": {"../../etc/passwd": {"sha256": "0",
+                                                                          "bytes": 1}}}],
+    ids=["name escapes", "other name", "other kind", "other version", "version 0", "too long",
+         "file outside"],
+)  # fmt: skip
+def test_a_manifest_that_disagrees_with_its_place_is_damaged(
+    tmp_path: Path, changes: dict[str, object]
+) -> None:
+    store = Store(tmp_path)
+    _publish(store, "toy")
+    path = tmp_path / "dataset" / "toy" / "v1"
+    _rewrite_manifest(path, **changes)
+    with pytest.raises(StoreError, match="is damaged"):
+        store.resolve("dataset/toy")
+    with pytest.raises(StoreError, match="is damaged"):
+        store.resolve(str(path))  # the same through a path reference
+
+
+def test_references_and_kinds_never_leave_the_root(tmp_path: Path) -> None:
+    outside = tmp_path / "escape"
+    outside.mkdir()
+    store = Store(tmp_path / "store")
+    for ref in ("../escape", "../escape@v1", "dataset/..", ".runs/x"):
+        with pytest.raises(UsageError):
+            store.resolve(ref)
+    with pytest.raises(UsageError, match="invalid artifact kind"):
+        store.list("../escape")
+    with pytest.raises(UsageError, match="leads outside the store"):
+        store.inside("..", "escape")
+
+
+def test_files_are_checked_when_consumed_and_the_check_is_remembered(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import didi_cli.store as store_module
+
+    store = Store(tmp_path)
+    _publish(store, "toy", "payload")
+    hashed: list[Path] = []
+    real = store_module.sha256_file
+
+    def counting(path: Path, chunk: int = 1 << 20) -> str:
+        hashed.append(path)
+        return real(path, chunk)
+
+    monkeypatch.setattr(store_module, "sha256_file", counting)
+    artifact = store.resolve("dataset/toy")
+    assert artifact.file("data.txt").read_text() == "payload"
+    assert artifact.file("data.txt") and store.resolve("dataset/toy").file("data.txt")
+    assert len(hashed) == 1  # checked once, then known good by size and mtime
+    path = artifact.path / "data.txt"
+    path.write_text("PAYLOAD")  # same size, new bytes, new mtime
+    with pytest.raises(IntegrityError, match="does not match its sha256"):
+        artifact.file("data.txt")
+    path.write_text("longer payload")
+    with pytest.raises(IntegrityError):
+        artifact.file("data.txt")
+    path.unlink()
+    with pytest.raises(StoreError, match=r"'data\.txt' is missing"):
+        artifact.file("data.txt")
+
+
+def test_one_damaged_manifest_does_not_hide_the_rest(tmp_path: Path) -> None:
+    store = Store(tmp_path)
+    _publish(store, "good")
+    _publish(store, "bad")
+    (tmp_path / "dataset" / "bad" / "v1" / MANIFEST).write_text("{cut")
+    manifests, damaged = store.scan()
+    assert [m.ref for m in manifests] == ["dataset/good@v1"]
+    assert len(damaged) == 1 and "dataset/bad/v1" in damaged[0].one_line()
+
+
+@pytest.mark.parametrize(
+    ("errno_", "needle"),
+    [(errno.ENOSPC, "no space left"), (errno.EDQUOT, "no space left"),
+     (errno.EFBIG, "size limit"), (errno.EROFS, "cannot write"), (errno.EACCES, "cannot write")],
+)  # fmt: skip
+def test_a_write_that_fails_for_space_or_permission_is_a_store_error(
+    tmp_path: Path, errno_: int, needle: str
+) -> None:
+    store = Store(tmp_path)
+    with pytest.raises(StoreError, match=needle), store.draft("dataset", "toy") as draft:
+        (draft.dir / "data.txt").write_text("x")
+        raise RuntimeError("a library's wrapper") from OSError(errno_, os.strerror(errno_))
+    assert store.list() == [] and list((tmp_path / ".staging").iterdir()) == []

@@ -295,6 +295,8 @@ class Store:
         self, kind: str | None = None
     ) -> tuple[builtins.list[Manifest], builtins.list[StoreError]]:
         """Every artifact's manifest, and an error for each one that is damaged."""
+        if kind is not None:
+            check_name(kind, "kind")
         if not self.root.is_dir():
             return [], []
         kinds = (
@@ -443,6 +445,11 @@ def write_failure(exc: BaseException, where: Path) -> StoreError | None:
     os_error = os_error_in(exc)
     if os_error is None:
         return None
+    if os_error.errno == errno.EFBIG:
+        return StoreError(
+            f"a file under {where} reached the size limit for files (File too large)",
+            hint="raise the limit (ulimit -f) and run the command again",
+        )
     if os_error.errno in _OUT_OF_SPACE:
         try:
             free = f"{shutil.disk_usage(where).free / 1e6:.0f} MB free"
@@ -450,7 +457,7 @@ def write_failure(exc: BaseException, where: Path) -> StoreError | None:
             free = "free space unknown"
         return StoreError(
             f"no space left to write to {where} ({os.strerror(os_error.errno)}; {free})",
-            hint="free some space (or raise the file size limit) and run the command again",
+            hint="free some space and run the command again",
         )
     if os_error.errno in _NOT_WRITABLE:
         return StoreError(

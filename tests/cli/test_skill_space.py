@@ -7,17 +7,15 @@ from pathlib import Path
 
 import pytest
 
-from conftest import Result
+from conftest import Result, copy_trained
 from didi_cli.store import Store
-from helpers import TINY_SKILLS
 
 Didi = Callable[..., Result]
 
 
 @pytest.fixture
-def skills(didi: Didi, prior: str) -> str:
-    trained = didi("train-skills", "--prior", prior, "--skills", "3", "--steps", "4", *TINY_SKILLS)
-    assert trained.code == 0, trained.stderr
+def skills(trained: Path, store: Path) -> str:
+    copy_trained(trained, store, ("dataset", "prior", "skills"))
     return "skills/push-t-mix"
 
 

@@ -1,4 +1,5 @@
-"""The training loop: one process at a time per run."""
+"""The training loop: one process at a time per run, runs that stop cleanly, metrics that
+survive a kill."""
 
 from __future__ import annotations
 
@@ -9,8 +10,9 @@ import pytest
 import torch
 from torch import nn
 
-from didi_cli.errors import UsageError
-from didi_cli.train.loop import hold_run, lock_file, train
+from didi_cli.errors import StoreError, UsageError
+from didi_cli.store import Store
+from didi_cli.train.loop import Diverged, hold_run, lock_file, read_metrics, run_dir, train
 
 
 class _Tiny:
@@ -66,3 +68,82 @@ def test_a_run_held_by_another_process_is_left_alone(tmp_path: Path) -> None:
         fcntl.flock(other, fcntl.LOCK_UN)
     assert _run(directory, fresh=True) == 4  # free again: --fresh starts over
     assert _run(directory, resume=True) == 4  # and released after a run
+
+
+class _Diverging(_Tiny):
+    """Its loss turns NaN at step ``at`` (1-based), as a too-high learning rate makes it."""
+
+    def __init__(self, at: int) -> None:
+        super().__init__()
+        self.at = at
+
+    def step(self, t: int) -> dict[str, float]:
+        metrics = super().step(t)
+        return {"loss": float("nan")} if t + 1 >= self.at else metrics
+
+
+def test_a_nan_loss_stops_the_run_and_keeps_the_last_good_checkpoint(tmp_path: Path) -> None:
+    directory = tmp_path / ".runs" / "prior-x"
+    with hold_run(directory), pytest.raises(Diverged, match="diverged at step 7: loss is nan"):
+        train(_Diverging(at=7), directory=directory, config={}, steps=10, checkpoint_every=5,
+              val_every=100, resume=False, fresh=False)  # fmt: skip
+    saved = torch.load(directory / "checkpoint.pt", weights_only=True)
+    assert saved["step"] == 5  # the step-5 checkpoint, nothing of the NaN steps
+    assert all(torch.isfinite(v).all() for v in saved["modules"]["net"].values())
+    assert not (directory / "checkpoint.tmp").exists()
+
+
+def test_resume_without_a_checkpoint_starts_the_run(tmp_path: Path) -> None:
+    """A run killed before its first checkpoint: a script that always passes --resume
+    (a requeued cluster job) trains it from the start."""
+    assert _run(tmp_path / ".runs" / "prior-x", resume=True) == 4
+
+
+def test_a_metrics_row_cut_by_a_kill_is_dropped(tmp_path: Path) -> None:
+    directory = tmp_path / ".runs" / "prior-x"
+    with hold_run(directory):
+        train(_Tiny(), directory=directory, config={}, steps=4, checkpoint_every=2,
+              val_every=100, resume=False, fresh=False, log_every=1)  # fmt: skip
+    metrics = directory / "metrics.csv"
+    rows = read_metrics(metrics)
+    assert [r[0] for r in rows] == [1, 2, 3, 4]
+    # a kill in the middle of writing the row of step 3, after the checkpoint of step 2
+    text = metrics.read_text()
+    metrics.write_text(text[: text.index("3,loss")] + "3,lo")
+    assert [r[0] for r in read_metrics(metrics)] == [1, 2]
+    (directory / "checkpoint.pt").unlink()
+    torch.save(  # the checkpoint a kill at step 3 leaves: step 2's
+        {"step": 2, "config": {}, "modules": {"net": _Tiny().net.state_dict()},
+         "optimizers": {"net": _Tiny().opt.state_dict()}, "rng": torch.get_rng_state()},
+        directory / "checkpoint.pt",
+    )  # fmt: skip
+    with hold_run(directory):
+        train(_Tiny(), directory=directory, config={}, steps=4, checkpoint_every=2,
+              val_every=100, resume=True, fresh=False, log_every=1)  # fmt: skip
+    assert [r[0] for r in read_metrics(metrics)] == [1, 2, 3, 4]  # no gap, no repeat
+    assert metrics.read_text().count("\n") == 5  # the header and four whole rows
+
+
+def test_read_metrics_skips_a_cut_row(tmp_path: Path) -> None:
+    path = tmp_path / "metrics.csv"
+    path.write_text("step,name,value\r\n25,loss/prior,0.5\r\n50,loss/prior,0.4\r\n75,loss/pr")
+    assert read_metrics(path) == [(25, "loss/prior", 0.5), (50, "loss/prior", 0.4)]
+
+
+def test_a_damaged_checkpoint_is_named_not_a_traceback(tmp_path: Path) -> None:
+    directory = tmp_path / ".runs" / "prior-x"
+    directory.mkdir(parents=True)
+    (directory / "checkpoint.pt").write_bytes(b"\x80\x02garbage")
+    with pytest.raises(StoreError, match=r"checkpoint .* is damaged"):
+        _run(directory, resume=True)
+
+
+def test_run_names_are_checked_before_they_become_paths(tmp_path: Path) -> None:
+    victim = tmp_path / "victim" / "x"
+    victim.mkdir(parents=True)
+    (victim / "precious").write_text("keep")
+    store = Store(tmp_path / "store")
+    for name in ("a/../../../victim/x", "../../../../victim/x", "..", ".hidden", "n" * 101):
+        with pytest.raises(UsageError, match="invalid artifact name"):
+            run_dir(store, "prior", name)
+    assert (victim / "precious").read_text() == "keep"

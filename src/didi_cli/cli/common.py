@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import sys
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -21,7 +22,7 @@ from rich.progress import (
     TransferSpeedColumn,
 )
 
-from didi_cli.errors import UsageError
+from didi_cli.errors import StoreError, UsageError
 from didi_cli.store import Artifact, Store, default_root
 
 StoreOpt = Annotated[
@@ -63,8 +64,16 @@ stdout = Console(highlight=False)
 
 
 def open_store(root: Path | None) -> Store:
+    """The store of --store, else DIDI_STORE, else ./artifacts; the last is named on stderr
+    (nobody chose it), so that a user finds what was written."""
     store = Store(root if root is not None else default_root())
-    stderr.print(f"[dim]store: {store.root.resolve()}[/dim]")
+    if store.root.exists() and not store.root.is_dir():
+        raise StoreError(
+            f"the store {store.root} is not a directory",
+            hint="pass --store DIR (or set DIDI_STORE) to a directory",
+        )
+    if root is None and not os.environ.get("DIDI_STORE"):
+        stderr.print(f"[dim]store: {store.root.resolve()} (the default)[/dim]")
     return store
 
 

@@ -62,6 +62,11 @@ def evaluate(
     from didi_cli.eval.evaluate import evaluate as run
     from didi_cli.eval.evaluate import export as write_export
 
+    if export is not None and not export.parent.is_dir():
+        raise UsageError(
+            f"--export {export}: the directory {export.parent} does not exist",
+            hint="create it, or export to a path in an existing directory",
+        )
     st = open_store(store)
     artifacts = [resolve(st, ref) for ref in skills]
     conf = cfg.resolve(
@@ -113,6 +118,9 @@ def evaluate(
     for p in result.per_skill:
         skill_table.add_row(*(str(v) for v in p.values()))
     stdout.print(skill_table)
+    for key, note in result.notes.items():
+        if isinstance(note, str) and note.startswith("skipped"):
+            stdout.print(f"{key}: {note}")
     stdout.print(f"figure: {figure}\nreport: {evaluation.ref}")
 
 

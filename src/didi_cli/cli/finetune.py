@@ -158,14 +158,14 @@ def _publish(
     per_task: list[dict[str, object]],
     tuned: Tuned,
 ) -> Artifact:
-    import torch
+    from didi_cli.train.loop import save_torch
 
     with st.draft("finetune", name) as draft:
         (draft.dir / "results.json").write_text(json.dumps(per_task, indent=1) + "\n")
         if tuned.z is not None:
             np.save(draft.dir / "z.npy", tuned.z)
         elif tuned.weights is not None and len(tuned.weights) == 1 and tuned.weights[0]:
-            torch.save(tuned.weights[0], draft.dir / "policy.pt")
+            save_torch(tuned.weights[0], draft.dir / "policy.pt")
         draft.config = {
             **conf.model_dump(mode="json"),
             "skills": artifact.ref,

@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -175,13 +176,21 @@ def validate(episodes: Episodes, *, source: str) -> None:
         )
 
 
+@contextmanager
+def h5_writer(path: Path) -> Iterator[Any]:
+    """An HDF5 file open for writing through a Python file object. A failed write (a full
+    disk) then raises in Python; HDF5 writing on its own descriptor crashes the process."""
+    import h5py
+
+    with path.open("wb") as raw, h5py.File(raw, "w") as f:
+        yield f
+
+
 def write_episodes(
     path: Path, episodes: Episodes, labels: EvalLabels | None = None, **attrs: str
 ) -> None:
     """Writes the canonical HDF5 layout; labels go to the separate 'infos/' group."""
-    import h5py
-
-    with h5py.File(path, "w") as f:
+    with h5_writer(path) as f:
         for key in CANONICAL_KEYS:
             f.create_dataset(key, data=getattr(episodes, key))
         if labels is not None:
@@ -232,6 +241,11 @@ def check_array(
 ) -> None:
     """Refuses an array that is not numeric, has no rows, or would not fit in ``memory``
     bytes once read (as float32 beside its stored form)."""
+    check_kind(shape, dtype, name=name, source=source)
+    check_fits(shape, dtype, name=name, source=source, memory=memory)
+
+
+def check_kind(shape: tuple[int, ...], dtype: np.dtype[Any], *, name: str, source: str) -> None:
     if len(shape) == 0:
         raise DataError(
             f"{source}: '{name}' is a scalar, not an array of one row per transition",
@@ -247,6 +261,11 @@ def check_array(
             f"{source}: '{name}' holds {dtype} values, not numbers",
             hint="store numeric arrays (float, int or bool)",
         )
+
+
+def check_fits(
+    shape: tuple[int, ...], dtype: np.dtype[Any], *, name: str, source: str, memory: int
+) -> None:
     count = math.prod(shape)
     needed = count * dtype.itemsize + count * 4
     if needed > memory:
@@ -270,14 +289,11 @@ def read_h5_array(group: Any, name: str, *, source: str, memory: int | None = No
         raise DataError(
             f"{source}: '{name}' is {kind}, not an array", hint="store it as an HDF5 dataset"
         )
-    check_array(
-        tuple(item.shape),
-        item.dtype,
-        name=name,
-        source=source,
-        memory=available_memory() if memory is None else memory,
-    )
-    _check_allocated(item, name=name, source=source)
+    shape = tuple(item.shape)
+    check_kind(shape, item.dtype, name=name, source=source)
+    _check_allocated(item, name=name, source=source)  # what the file holds, before its size
+    available = available_memory() if memory is None else memory
+    check_fits(shape, item.dtype, name=name, source=source, memory=available)
     try:
         return np.asarray(item[()])
     except (OSError, ValueError, TypeError) as exc:

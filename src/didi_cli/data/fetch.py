@@ -21,6 +21,7 @@ from didi_cli.store import Artifact, Parent, Store, check_name, sha256_tree
 from didi_cli.version import __version__
 
 DATA_FILE = "data.h5"
+_QUIET_NOTES = ("minari_file", "observation_key")  # where the data came from: in the manifest
 Log = Callable[[str], None]
 
 
@@ -113,6 +114,9 @@ def fetch(
             )
         parent = Parent(ref=entry.url, sha256=got.sha256, role="source")
         imported = import_path(got.path, conf.format, member=conf.member)
+    for key, note in imported.notes.items():
+        if key not in _QUIET_NOTES:  # what the import changed or assumed is said out loud
+            log(f"note: {key.replace('_', ' ')}: {note}")
     config = {"source": parent.ref, **conf.model_dump(mode="json")}
     existing = _reusable(store, artifact_name(name), config, [parent], force, log)
     if existing is not None:

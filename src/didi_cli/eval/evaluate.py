@@ -12,7 +12,7 @@ from pydantic import Field
 
 from didi_cli.api import Behaviour, open_behaviour
 from didi_cli.config import Config
-from didi_cli.data.episodes import read_eval_labels
+from didi_cli.data.episodes import h5_writer, read_eval_labels
 from didi_cli.data.windows import Segments, make_segments
 from didi_cli.envs.locomotion import (
     INSTALL_HINT,
@@ -167,16 +167,24 @@ def evaluate(
             " start states and scored on the rest (both halves of five random halvings,"
             " averaged); they read " + M.SKILL_FEATURE_SPACE.format(stride=config.stride)
         )
+    reference = np.zeros((0, h, 0))
     if "in_distribution" in want:
         out["roughness"] = round(M.roughness(segments[..., : skills.obs_dim], obs_std), 6)
         out["data_roughness"] = round(M.roughness(real[..., : skills.obs_dim], obs_std), 6)
         # both sides start from the same states: the plans and the data's own continuations
         reference, seg_std = _reference(view, windows, start_rows, rng)
-        generated = segments.reshape(k * m, h, -1)
-        scores = M.in_distribution(
-            generated, real, reference, seg_std, skills.obs_dim, config.stride
-        )
-        out.update({key: round(v, 6) for key, v in scores.items()})
+        if len(reference):
+            generated = segments.reshape(k * m, h, -1)
+            scores = M.in_distribution(
+                generated, real, reference, seg_std, skills.obs_dim, config.stride
+            )
+            out.update({key: round(v, 6) for key, v in scores.items()})
+        else:
+            notes["in_distribution"] = (
+                f"skipped: each of the {len(view.train_ids)} training episodes holds an"
+                " evaluated start state, so no episode is left to compare against (fewer"
+                " --samples, or a dataset of more episodes, gives one)"
+            )
     per_skill: list[dict[str, Any]] = [{"skill": i} for i in range(k)]
     labels = read_eval_labels(dataset.file("data.h5"))
     if "modes" in want and labels is not None:
@@ -199,7 +207,7 @@ def evaluate(
         results = _rollouts(skills, view, starts[:episodes], config, labels, out, per_skill, notes)
         notes["env"] = view.env_id
         executed = _executed_segments(results, h)
-        if "in_distribution" in want and len(executed):
+        if "in_distribution" in want and len(executed) and len(reference):
             # what the skills do when they act, against the data from the same states
             scores = M.in_distribution(
                 executed, real[:episodes], reference, seg_std, skills.obs_dim, config.stride
@@ -428,11 +436,25 @@ def export(
     path: Path, evaluation: Evaluation, skills_ref: str, dataset_ref: str, obs_dim: int
 ) -> None:
     """Writes the contract's layout: observations (K, M, H, obs_dim), actions (K, M, H, act_dim)."""
-    import h5py
-
     seg = evaluation.segments
     tmp = path.with_name(path.name + ".part")
-    with h5py.File(tmp, "w") as f:
+    try:
+        _write_export(tmp, evaluation, skills_ref, dataset_ref, obs_dim, seg)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    tmp.replace(path)
+
+
+def _write_export(
+    tmp: Path,
+    evaluation: Evaluation,
+    skills_ref: str,
+    dataset_ref: str,
+    obs_dim: int,
+    seg: np.ndarray,
+) -> None:
+    with h5_writer(tmp) as f:
         f.create_dataset("observations", data=seg[..., :obs_dim])
         f.create_dataset("actions", data=seg[..., obs_dim:])
         f.create_dataset("start_states", data=evaluation.starts)
@@ -451,4 +473,3 @@ def export(
                 s = g.create_group(f"skill_{i}")
                 for key in ("observations", "actions", "rewards", "lengths", "success"):
                     s.create_dataset(key, data=getattr(r, key))
-    tmp.replace(path)

@@ -286,8 +286,19 @@ def _save_checkpoint(objective: Objective, path: Path, step: int, config: dict[s
     }
     tmp = path.with_suffix(".tmp")
     with writing(path.parent):
-        torch.save(state, tmp)
+        try:
+            save_torch(state, tmp)
+        except BaseException:
+            tmp.unlink(missing_ok=True)
+            raise
         os.replace(tmp, path)
+
+
+def save_torch(obj: Any, path: Path) -> None:
+    """torch.save through a Python file object, so that a failed write (a full disk)
+    raises an OSError that says so, where torch's own writer reports a bare position."""
+    with path.open("wb") as handle:
+        torch.save(obj, handle)
 
 
 def _write_atomic(path: Path, text: str) -> None:
@@ -382,7 +393,7 @@ def publish(
     """Publishes the finished run as ``kind/name``: state dicts, metrics CSV, manifest."""
     with store.draft(kind, name) as draft:
         for file, state in weights.items():
-            torch.save({k: v.detach().cpu() for k, v in state.items()}, draft.dir / file)
+            save_torch({k: v.detach().cpu() for k, v in state.items()}, draft.dir / file)
         shutil.copy(result.run_dir / METRICS, draft.dir / METRICS)
         if (result.run_dir / "tensorboard").is_dir():
             shutil.copytree(result.run_dir / "tensorboard", draft.dir / "tensorboard")
