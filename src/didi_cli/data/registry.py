@@ -10,6 +10,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from didi_cli.errors import DataError, UsageError
+from didi_cli.store import valid_name
 
 Format = Literal["zarr", "d4rl", "minari", "generated"]
 
@@ -37,8 +38,13 @@ class DatasetEntry(BaseModel):
 
     @property
     def filename(self) -> str:
+        """The URL's last path segment, when it is a plain file name (it becomes a path in
+        the store's download cache), else the dataset's name."""
         assert self.url is not None
-        return self.url.rstrip("/").rsplit("/", 1)[-1]
+        last = self.url.split("?", 1)[0].split("#", 1)[0].rstrip("/").rsplit("/", 1)[-1]
+        if valid_name(last):
+            return last
+        return f"{self.name}.bin" if valid_name(self.name) else "data.bin"
 
 
 def _registry_files() -> list[Path]:
