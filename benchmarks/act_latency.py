@@ -36,7 +36,7 @@ def main() -> None:
     else:
         from didi_cli.models.diffusion import PriorConfig
         from didi_cli.models.skills import SkillPolicy
-        from didi_cli.train.didi import SkillConfig
+        from didi_cli.skills.config import SkillConfig
 
         c, p = SkillConfig(), PriorConfig()
         policy = SkillPolicy(

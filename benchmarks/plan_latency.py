@@ -50,14 +50,14 @@ def main() -> None:
     parser.add_argument("--write", type=Path, default=None)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    from didi_cli.api import Skills
-    from didi_cli.planner import DiffuserPlanner, PlannerConfig
+    from didi_cli.skills import load_planner, load_skill_library
+    from didi_cli.skills.config import PlannerConfig
     from didi_cli.store import Store
 
     store = Store(args.store)
-    skills = Skills(store.resolve(args.skills), device=args.device)
+    skills = load_skill_library(store.resolve(args.skills), device=args.device)
     settings = PlannerConfig(plans=args.plans, steps=args.steps)
-    planner = DiffuserPlanner.from_skills(store, skills.artifact, settings, device=args.device)
+    planner = load_planner(store, store.resolve(args.skills), settings, device=args.device)
     obs = np.random.default_rng(0).uniform(100, 400, skills.obs_dim).astype(np.float32)
     act_ms = timed(lambda: skills.act(obs, 0), args.act_calls, warmup=30)
     plan_ms = timed(lambda: planner.act(obs, 0), args.plan_calls, warmup=1)

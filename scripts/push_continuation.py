@@ -16,11 +16,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from didi_cli.api import open_behaviour
 from didi_cli.data.episodes import read_eval_labels
 from didi_cli.data.generators.push_mix import STRATEGIES
-from didi_cli.eval.evaluate import skills_view
+from didi_cli.data.view import trained_on
 from didi_cli.eval.rollout import require_simulator, rollout
+from didi_cli.skills import open_behaviour
 from didi_cli.store import Store
 
 
@@ -44,7 +44,7 @@ def main() -> None:
     directions = np.array([d for _, d in STRATEGIES], dtype=np.float64)
     for ref in args.skills:
         artifact = store.resolve(ref)
-        behaviour, view = open_behaviour(store, artifact), skills_view(store, artifact)
+        behaviour, view = open_behaviour(store, artifact), trained_on(store, artifact)
         labels = read_eval_labels(
             store.resolve(str(artifact.manifest.config["dataset"])).file("data.h5")
         )

@@ -56,7 +56,7 @@ def test_a_shipped_config_is_named_and_every_one_is_valid_for_train_skills(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     from didi_cli.config import shipped_configs
-    from didi_cli.train.didi import SkillConfig
+    from didi_cli.skills.config import SkillConfig
 
     assert "locomotion" in shipped_configs()
     for name in shipped_configs():  # a key a shipped file misspells fails here, not for users

@@ -7,7 +7,8 @@ import torch
 
 from didi_cli.models.diffusion import DiffusionPrior, PriorConfig
 from didi_cli.models.skills import Discriminator
-from didi_cli.planner import DiffuserPlanner, PlannerConfig
+from didi_cli.skills.config import PlannerConfig
+from didi_cli.skills.planner import DiffuserPlanner
 
 OBS, ACT, H, K = 5, 2, 8, 3
 

@@ -54,3 +54,8 @@ class NetworkError(DidiError):
 
 class StoreError(DidiError):
     code = ExitCode.STORE
+
+
+def first_line(exc: BaseException) -> str:
+    """The first line of an exception's message, or its type's name when it has none."""
+    return str(exc).splitlines()[0] if str(exc) else type(exc).__name__

@@ -14,7 +14,7 @@ import torch
 
 import didi_cli
 from conftest import Result
-from didi_cli.planner import DiffuserPlanner
+from didi_cli.skills.planner import DiffuserPlanner
 from didi_cli.store import Store
 from didi_cli.train.loop import read_metrics
 from helpers import SMALL_RUN, TINY_SKILLS, sets

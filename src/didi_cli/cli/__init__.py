@@ -13,8 +13,7 @@ from rich.markup import escape
 
 from didi_cli.cli import artifacts, doctor, evaluate, fetch, finetune, skill_space, train
 from didi_cli.cli.common import stderr
-from didi_cli.data.episodes import first_line
-from didi_cli.errors import DataError, DidiError, ExitCode, UsageError
+from didi_cli.errors import DataError, DidiError, ExitCode, UsageError, first_line
 from didi_cli.store import os_error_in, write_failure
 from didi_cli.version import __version__
 

@@ -61,11 +61,11 @@ def finetune(
     json_: JsonOpt = False,
 ) -> None:
     """Tune only z (policy frozen), or a whole policy, on tasks with obstacles; report success."""
-    from didi_cli.api import Skills
     from didi_cli.envs import PUSH_ENV_IDS
     from didi_cli.finetune.search import FinetuneConfig, evaluate_tuned
     from didi_cli.finetune.search import finetune as run
     from didi_cli.finetune.tasks import push_tasks
+    from didi_cli.skills import Skills
 
     shape, index = parse_task(task)
     st = open_store(store)
@@ -83,7 +83,7 @@ def finetune(
             "tune": tune or ("policy" if single else None),
         },
     )
-    from didi_cli.api import open_behaviour
+    from didi_cli.skills import open_behaviour
 
     library = open_behaviour(st, artifact)
     if not isinstance(library, Skills):
@@ -158,7 +158,7 @@ def _publish(
     per_task: list[dict[str, object]],
     tuned: Tuned,
 ) -> Artifact:
-    from didi_cli.train.loop import save_torch
+    from didi_cli.models.weights import save_torch
 
     with st.draft("finetune", name) as draft:
         (draft.dir / "results.json").write_text(json.dumps(per_task, indent=1) + "\n")

@@ -90,7 +90,7 @@ def train_skills(
 ) -> None:
     """Train K diverse skills against a frozen prior (publishes skills/NAME); --set method=
     kmeans-di|vae-di|vae-di-fixed|diffuser|single builds a baseline instead."""
-    from didi_cli.train.didi import SkillConfig
+    from didi_cli.skills.config import SkillConfig
     from didi_cli.train.didi import train_skills as run
 
     st = open_store(store)

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from didi_cli.errors import DataError
+from didi_cli.errors import DataError, first_line
 
 FloatArray = npt.NDArray[np.float32]
 BoolArray = npt.NDArray[np.bool_]
@@ -215,10 +215,6 @@ def open_h5(path: Path):  # type: ignore[no-untyped-def]
             f"{path} is not a readable HDF5 file ({first_line(exc)})",
             hint="the file is truncated or corrupt: download or export it again",
         ) from None
-
-
-def first_line(exc: BaseException) -> str:
-    return str(exc).splitlines()[0] if str(exc) else type(exc).__name__
 
 
 def available_memory() -> int:

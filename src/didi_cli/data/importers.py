@@ -28,13 +28,12 @@ from didi_cli.data.episodes import (
     Episodes,
     available_memory,
     check_array,
-    first_line,
     from_episode_list,
     open_h5,
     read_h5_array,
     validate,
 )
-from didi_cli.errors import DataError, UsageError
+from didi_cli.errors import DataError, UsageError, first_line
 
 FORMATS = ("d4rl", "minari", "zarr")
 

@@ -10,9 +10,9 @@ import numpy as np
 import numpy.typing as npt
 from pydantic import Field
 
-from didi_cli.api import Behaviour, open_behaviour
 from didi_cli.config import Config
 from didi_cli.data.episodes import h5_writer, read_eval_labels
+from didi_cli.data.view import DatasetView, trained_on
 from didi_cli.data.windows import Segments, make_segments
 from didi_cli.envs.locomotion import (
     INSTALL_HINT,
@@ -25,8 +25,8 @@ from didi_cli.envs.locomotion import (
 from didi_cli.errors import UsageError
 from didi_cli.eval import metrics as M
 from didi_cli.eval.rollout import Rollouts, can_simulate, rollout
+from didi_cli.skills import Behaviour, open_behaviour
 from didi_cli.store import Artifact, Store
-from didi_cli.train.prior import DatasetView, open_dataset
 
 METRICS = ("diversity", "multimodality", "discriminability", "in_distribution", "modes", "rollouts")
 
@@ -62,14 +62,6 @@ def _with_ci(name: str, values: list[float], out: dict[str, float]) -> None:
     out[f"{name}_ci95"] = round(
         float(1.96 * arr.std(ddof=1) / np.sqrt(len(arr))) if len(arr) > 1 else 0.0, 6
     )
-
-
-def skills_view(store: Store, artifact: Artifact) -> DatasetView:
-    """The dataset a skills artifact was trained on, split as its prior split it."""
-    prior = store.resolve(str(artifact.manifest.config["prior"]))
-    dataset = store.resolve(str(artifact.manifest.config["dataset"]))
-    c = prior.manifest.config
-    return open_dataset(dataset, float(c["val_fraction"]), int(c["seed"]))
 
 
 def pick_starts(
@@ -118,7 +110,7 @@ def evaluate(
     skills = open_behaviour(store, artifact)
     planner = artifact.manifest.config.get("method") == "diffuser"
     episodes = config.planner_episodes if planner else config.episodes
-    view = skills_view(store, artifact)
+    view = trained_on(store, artifact)
     dataset = view.artifact
     ep, h, k = view.episodes, skills.horizon, skills.num_skills
     rng = np.random.default_rng(config.seed)

@@ -17,11 +17,12 @@ import numpy as np
 import numpy.typing as npt
 from pydantic import Field
 
-from didi_cli.api import open_behaviour
 from didi_cli.config import Config
+from didi_cli.data.view import trained_on
 from didi_cli.errors import UsageError
-from didi_cli.eval.evaluate import pick_starts, skills_view
+from didi_cli.eval.evaluate import pick_starts
 from didi_cli.eval.rollout import Rollouts, require_simulator, rollout
+from didi_cli.skills import open_behaviour
 from didi_cli.store import Artifact, Store
 
 
@@ -96,7 +97,7 @@ def interpolate(
         raise UsageError("--from and --to are the same skill", hint="pick two different skills")
     if steps < 3:
         raise UsageError(f"--steps {steps} is too few to rank", hint="use --steps 3 or more")
-    view = skills_view(store, artifact)
+    view = trained_on(store, artifact)
     env_id = require_simulator(
         view.env_id, view.artifact.ref, "interpolation is judged on rollouts"
     )

@@ -21,12 +21,13 @@ import numpy as np
 import numpy.typing as npt
 from pydantic import Field
 
-from didi_cli.api import Behaviour, open_behaviour
 from didi_cli.config import Config
+from didi_cli.data.view import trained_on
 from didi_cli.errors import UsageError
 from didi_cli.eval import metrics as M
-from didi_cli.eval.evaluate import pick_starts, skills_view
+from didi_cli.eval.evaluate import pick_starts
 from didi_cli.eval.rollout import Rollouts, episode_limit, require_simulator, rollout
+from didi_cli.skills import Behaviour, open_behaviour
 from didi_cli.store import Artifact, Store
 
 
@@ -84,7 +85,7 @@ def stitch(store: Store, artifact: Artifact, text: str, config: StitchConfig) ->
     """``text``: the schedule, as ``parse_schedule`` reads it."""
     behaviour = open_behaviour(store, artifact)
     schedule = parse_schedule(text, behaviour.num_skills)
-    view = skills_view(store, artifact)
+    view = trained_on(store, artifact)
     env_id = require_simulator(view.env_id, view.artifact.ref, "stitching runs closed loop")
     total = sum(s.steps for s in schedule)
     limit = episode_limit(env_id)

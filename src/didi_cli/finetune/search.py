@@ -41,11 +41,11 @@ import torch
 import torch.nn.functional as F
 from pydantic import Field
 
-from didi_cli.api import Skills
 from didi_cli.config import Config
 from didi_cli.eval.rollout import Rollouts, episode_limit, rollout
 from didi_cli.finetune.tasks import PushTask, expert_demos
 from didi_cli.models.skills import SkillPolicy
+from didi_cli.skills import Skills
 
 
 class FinetuneConfig(Config):

@@ -4,11 +4,11 @@
                                        + lambda_R R(tau)
                                        - lambda_D || tau - sg(target(tau)) ||^2 ]
 
-The prior term uses the "relabel" reading: noise the policy's segment to a random level
-n, denoise it with the frozen prior (``prior_target``: DDIM down to a clean segment, or
-the one-step x0 estimate as in the authors' code), and regress the policy output onto
-the detached result, weighted equally per n or by SNR_n (``prior_weighting``). For an
-x0-predicting prior the one-step SNR-weighted form is the paper's epsilon loss.
+The paper's local form of the prior term (``prior_target = "ddim"`` or ``"one-step"``):
+noise the policy's segment to a random level n in [noise_low, noise_high] of the
+schedule, denoise it with the frozen prior (DDIM down to a clean segment, or the one-step
+x0 estimate as in the authors' code), and regress the policy output onto the detached
+result.
 
 ``prior_target = "nearest-sample"`` regresses instead onto the nearest of
 ``bank_samples`` segments sampled from the prior at the same start state (a bank drawn
@@ -29,35 +29,42 @@ discriminator of a DIDI skills artifact (``guide``).
 from __future__ import annotations
 
 import shutil
-from typing import Literal
 
 import numpy as np
 import torch
 import torch.nn.functional as F
-from pydantic import Field, model_validator
 
-from didi_cli.config import Config
+from didi_cli.data.view import DatasetView, open_dataset
 from didi_cli.data.windows import make_segments
 from didi_cli.errors import UsageError
 from didi_cli.models.diffusion import DiffusionPrior
 from didi_cli.models.nets import unet_problem
-from didi_cli.models.normalizer import Normalizer
 from didi_cli.models.skills import (
-    DiscFeature,
     Discriminator,
     InverseDynamics,
     RewardModel,
     SkillPolicy,
 )
 from didi_cli.models.vae import TrajectoryVAE
-from didi_cli.planner import PlannerConfig, require_reward
+from didi_cli.skills.config import SkillConfig, SkillsRecord, prior_record
+from didi_cli.skills.load import (
+    DISCRIMINATOR_FILE,
+    INVERSE_DYNAMICS_FILE,
+    POLICY_FILE,
+    REWARD_FILE,
+    Prior,
+    load_diffusion_prior,
+    load_prior,
+    record_of,
+)
+from didi_cli.skills.planner import require_reward
 from didi_cli.store import Artifact, Store, check_name
 from didi_cli.train.baselines import ImitationObjective, assign, segment_clusters
+from didi_cli.train.frozen import fit_inverse_dynamics, fit_reward, rate
 from didi_cli.train.loop import (
     Progress,
     finished_run,
     hold_run,
-    load_into,
     publish,
     resolve_device,
     run_dir,
@@ -65,116 +72,7 @@ from didi_cli.train.loop import (
     set_learning_rate,
     train,
 )
-from didi_cli.train.prior import (
-    DatasetView,
-    Prior,
-    SegmentBatches,
-    load_diffusion_prior,
-    load_prior,
-    open_dataset,
-)
-
-POLICY_FILE = "policy.pt"
-DISCRIMINATOR_FILE = "discriminator.pt"
-REWARD_FILE = "reward.pt"
-INVERSE_DYNAMICS_FILE = "inverse_dynamics.pt"
-
-
-class SkillConfig(Config):
-    """Hyperparameters of ``didi train-skills`` (``--set`` keys).
-
-    Defaults are the best of the runs in results/tuning.md (Push mixtures, K = 4). The
-    target is the bank sample (16 prior samples at the same start state) that is near the
-    policy's segment and claimed by the skill's discriminator (disc_target); the
-    discriminator reads the later states as they are (disc_feature "absolute"), so a skill
-    is where it leads. The policy outputs its states as offsets from the given one
-    (policy_residual) and its rate falls along a cosine (lr_schedule). Over push-t-mix,
-    push-f-mix and push-7-mix at seeds 0-2 (the diversity run's priors): every scripted
-    strategy followed by some skill in all 9 runs (purity 0.89-0.95), held-out
-    discriminability 0.998-1.000, in-distribution ratio 1.34-1.46 (tuning.md, tenth round;
-    with disc_target 0.1 one run followed 3 of the 4 strategies; the earlier defaults,
-    absolute outputs at a constant rate and prior_weight 150, left the data at 1.51-1.66).
-    The executed action comes from the inverse-dynamics executor (act_by): with the plan's
-    own first action the skills stood still in closed loop (tuning.md, fifth round).
-    """
-
-    method: Literal["didi", "kmeans-di", "vae-di", "vae-di-fixed", "diffuser", "single"] = "didi"
-    skills: int = Field(default=4, ge=1)
-    channels: int = Field(default=32, gt=0)
-    dim_mults: tuple[int, ...] = (1, 2, 4)
-    # later states as offsets from the given one: the plans start at the agent, not at the
-    # skill's place some 25-40 px off it (tuning.md, "Seventh round")
-    policy_residual: bool = True
-    diversity_weight: float = Field(default=1.0, ge=0.0)
-    prior_weight: float = Field(default=100.0, ge=0.0)
-    # the prior term's weight rises linearly from 0 over the first this many steps: at full
-    # strength from step 1 it can hold skills that start alike together, each pulled to the
-    # same prior sample, the discriminator at chance (halfcheetah-mix with a reward). Off by
-    # default: on push-t-mix 500 steps raised the in-distribution ratio from 1.37 to 1.55
-    # (at the earlier defaults, before the residual policy)
-    prior_warmup: int = Field(default=0, ge=0)
-    reward_weight: float = Field(default=0.0, ge=0.0)  # the reward term, R(tau) per step
-    reward_fit_steps: int = Field(default=2000, ge=0)  # R(tau) is fitted before training
-    # how the reward acts: "target": it picks, among the prior's samples at a state, the one
-    # the policy is pulled to (mean squared distance - reward_weight * R); "gradient": the
-    # paper's term, -reward_weight * R(policy output), followed by gradient
-    reward_via: Literal["target", "gradient"] = "target"
-    prior_target: Literal["ddim", "one-step", "nearest-sample"] = "nearest-sample"
-    target_steps: int = Field(default=2, ge=1)
-    bank_states: int = Field(default=2048, gt=0)
-    bank_samples: int = Field(default=16, gt=1)
-    bank_steps: int = Field(default=10, gt=0)
-    noise_low: float = Field(default=0.05, ge=0.0, le=1.0)
-    noise_high: float = Field(default=0.3, ge=0.0, le=1.0)
-    prior_weighting: Literal["equal", "snr"] = "equal"
-    random_start_prob: float = Field(default=0.0, ge=0.0, le=1.0)
-    disc_noise: float = Field(default=0.45, ge=0.0)
-    disc_hidden: int = Field(default=256, gt=0)
-    disc_start: bool = False  # the discriminator also sees the segment's first state
-    disc_actions: bool = False  # the discriminator also sees the segment's actions
-    disc_feature: DiscFeature = "absolute"  # what of the states it reads (models/skills.py)
-    # nearest-sample target: the bank sample a skill is pulled to minimises mean squared
-    # distance - diversity_weight * disc_target * log q(z | sample): the skill picks the
-    # prior's samples its discriminator claims, so diversity acts through a choice among
-    # in-data plans as well as through its gradient
-    # 0.3: every strategy in all 9 mixture runs, 8 of 9 at 0.1 (tuning.md, tenth round)
-    disc_target: float = Field(default=0.3, ge=0.0)
-    # how the executed action is read off the policy's segment: "inverse-dynamics": a model
-    # fitted on the data's transitions maps (s_t, the plan's state idm_lookahead steps on,
-    # at most H - 2, so row 0 has a target) to a_t; "plan": the segment's own actions, as the
-    # paper executes them
-    act_by: Literal["inverse-dynamics", "plan"] = "inverse-dynamics"
-    idm_lookahead: int = Field(default=12, gt=0)
-    idm_steps: int = Field(default=3000, gt=0)
-    starts: Literal["any", "initial"] = "any"
-    # with starts=any: copies of the states in episodes' first `horizon` steps are added to
-    # make up this share of the training states (there, behaviours that share a start still
-    # part; among all states they are rare)
-    early_fraction: float = Field(default=0.0, ge=0.0, lt=1.0)
-    batch_size: int = Field(default=64, gt=0)
-    learning_rate: float = Field(default=1e-3, gt=0.0)  # halves roughness vs 2e-4 (g1)
-    # the policy's rate over the run: "cosine" falls to 0 by the last step, so the policy
-    # settles onto its targets (the discriminator keeps its rate: it must keep up with them)
-    lr_schedule: Literal["constant", "cosine"] = "cosine"
-    disc_learning_rate: float = Field(default=2e-4, gt=0.0)
-    steps: int = Field(default=1500, gt=0)
-    val_every: int = Field(default=250, gt=0)
-    checkpoint_every: int = Field(default=250, gt=0)
-    guide: str | None = None  # diffuser: the DIDI skills artifact whose discriminator guides
-    planner: PlannerConfig = PlannerConfig()  # diffuser: the planner's settings
-    seed: int = 0
-
-    @model_validator(mode="after")
-    def _buildable(self) -> SkillConfig:
-        problem = unet_problem(self.channels, self.dim_mults)
-        if problem:
-            raise ValueError(problem)
-        if self.noise_low > self.noise_high:
-            raise ValueError(
-                f"noise_low ({self.noise_low}) cannot exceed noise_high ({self.noise_high})"
-            )
-        return self
-
+from didi_cli.train.prior import SegmentBatches
 
 # which prior each method distils (None: the prior's dataset and normaliser only)
 PRIOR_MODEL: dict[str, str | None] = {
@@ -219,11 +117,13 @@ class DIDIObjective:
         self.bank_reward: torch.Tensor | None = None
         self.val_bank_reward: torch.Tensor | None = None
         if reward is not None and reward_batches is not None:
-            self.reward_fit = fit_reward(reward, *reward_batches, config)
+            self.reward_fit = fit_reward(
+                reward, *reward_batches, config.reward_fit_steps, config.seed
+            )
             if self.bank is not None and self.val_bank is not None:
                 # the prior's own samples, where R was fitted: rated once, for the target
-                self.bank_reward = _rate(reward, self.bank)
-                self.val_bank_reward = _rate(reward, self.val_bank)
+                self.bank_reward = rate(reward, self.bank)
+                self.val_bank_reward = rate(reward, self.val_bank)
 
     @torch.no_grad()
     def _sample_bank(
@@ -300,22 +200,12 @@ class DIDIObjective:
         n = torch.randint(low, high, (b,), device=segment.device)
         noise = torch.randn_like(segment)
         x_n = prior.q_sample(segment.detach(), n, noise)
-        # any random start is drawn per sample: pure noise at the last level
-        fresh = torch.rand(b, device=segment.device) < c.random_start_prob
-        x_n = torch.where(fresh[:, None, None], prior.anchor(state) + noise, x_n)
-        n = torch.where(fresh, torch.full_like(n, big_n - 1), n)
         with torch.no_grad():
             if c.prior_target == "ddim":
                 target = prior.denoise(x_n, n, state, c.target_steps)
             else:
                 target = prior.predict_x0(x_n, n, state)
-        if c.prior_weighting == "snr":
-            abar = prior.alphas_cumprod[n]
-            weight = (abar / (1 - abar)).clamp(max=20.0)
-            weight = weight / weight.mean()
-        else:
-            weight = torch.ones(b, device=segment.device)
-        return target, weight
+        return target, torch.ones(b, device=segment.device)
 
     def _losses(
         self,
@@ -383,87 +273,6 @@ class DIDIObjective:
         if "objective/reward" in parts:
             out["val/reward"] = float(parts["objective/reward"])
         return out
-
-
-@torch.no_grad()
-def _rate(reward: RewardModel, bank: torch.Tensor) -> torch.Tensor:
-    flat = bank.flatten(0, 1)
-    rated = torch.cat([reward(part) for part in flat.split(4096)])
-    return rated.reshape(bank.shape[:2])
-
-
-def fit_reward(
-    reward: RewardModel,
-    batches: SegmentBatches,
-    targets: torch.Tensor,
-    config: SkillConfig,
-) -> dict[str, float]:
-    """Fits R(tau) to the segments' mean per-step reward before any policy step, then
-    freezes it: an untrained reward model would steer the policy at random. Returns its
-    fit on a held-out tenth of the segments (R^2; 1 is perfect, 0 predicts the mean)."""
-    gen = torch.Generator(device="cpu").manual_seed(config.seed + 7)
-    order = torch.randperm(len(batches), generator=gen).to(targets.device)
-    held = max(1, len(order) // 10)
-    val_idx, train_idx = order[:held], order[held:]
-    opt = torch.optim.Adam(reward.parameters(), lr=1e-3)
-    for _ in range(config.reward_fit_steps):
-        pick = train_idx[torch.randint(0, len(train_idx), (256,), generator=gen).to(order.device)]
-        loss = F.mse_loss(reward(batches.take(pick)), targets[pick])
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-    reward.requires_grad_(False).eval()
-    with torch.no_grad():
-        pred = torch.cat([reward(batches.take(part)) for part in val_idx.split(4096)])
-    truth = targets[val_idx]
-    r2 = 1.0 - float(((pred - truth) ** 2).mean() / truth.var().clamp(min=1e-12))
-    return {"reward_model/heldout_r2": r2}
-
-
-def fit_inverse_dynamics(
-    idm: InverseDynamics, view: DatasetView, normalizer: Normalizer, config: SkillConfig
-) -> dict[str, float]:
-    """Fits a_t from (s_t, s_{t+k}) on the training episodes' transitions, then freezes it.
-    Returns its fit on the held-out episodes (R^2 of the normalised actions)."""
-    dev = next(idm.parameters()).device
-    episodes, k = view.episodes, idm.lookahead
-    rows = torch.as_tensor(
-        np.concatenate([episodes.observations, episodes.actions], axis=1), device=dev
-    )
-    norm = normalizer.normalize(rows.float())
-    states, actions = norm[:, : idm.obs_dim], norm[:, idm.obs_dim :]
-
-    def pairs(ids: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
-        """(rows t, rows k steps on or the episode's last row): near its end an episode's
-        actions head for where it ends."""
-        first, last = episodes.episode_starts[ids], episodes.episode_ends[ids] - 1
-        spans = [np.arange(a, b) for a, b in zip(first, last, strict=True)]
-        t = np.concatenate([*spans, np.zeros(0, np.int64)])
-        later = np.minimum(t + k, np.repeat(last, last - first))
-        return torch.as_tensor(t, device=dev), torch.as_tensor(later, device=dev)
-
-    (train_t, train_l), (val_t, val_l) = pairs(view.train_ids), pairs(view.val_ids)
-    if len(train_t) == 0:
-        raise UsageError(
-            "no training episode has two steps to learn an action from",
-            hint="--set act_by=plan to execute the plan's own actions",
-        )
-    if len(val_t) == 0:
-        val_t, val_l = train_t, train_l
-    gen = torch.Generator(device="cpu").manual_seed(config.seed + 11)
-    opt = torch.optim.Adam(idm.parameters(), lr=1e-3)
-    for _ in range(config.idm_steps):
-        i = torch.randint(0, len(train_t), (256,), generator=gen).to(dev)
-        loss = F.mse_loss(idm(states[train_t[i]], states[train_l[i]]), actions[train_t[i]])
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-    idm.requires_grad_(False).eval()
-    with torch.no_grad():
-        pred = idm(states[val_t], states[val_l])
-    truth = actions[val_t]
-    r2 = 1.0 - float(((pred - truth) ** 2).mean() / truth.var(dim=0).mean().clamp(min=1e-12))
-    return {"inverse_dynamics/heldout_r2": r2}
 
 
 def _start_states(
@@ -536,9 +345,9 @@ def train_skills(
                     f"diffusion_steps ({prior.num_steps})",
                     hint=f"use --set {key}=N with N <= {prior.num_steps}",
                 )
-    pc = prior_artifact.manifest.config
-    dataset = store.resolve(str(pc["dataset"]))
-    view = open_dataset(dataset, float(pc["val_fraction"]), int(pc["seed"]))
+    pc = prior_record(prior_artifact.manifest.config)
+    dataset = store.resolve(pc.dataset)
+    view = open_dataset(dataset, pc.val_fraction, pc.seed)
     with hold_run(directory):  # from before the bank is sampled to the publish
         done = finished_run(store, "skills", name, directory)
         if done is not None:
@@ -564,17 +373,18 @@ def train_skills(
             objective = _didi_objective(prior, policy, view, config, dev)
         else:
             objective = _imitation_objective(policy, view, config, dev)
-        run_config = {
-            **config.model_dump(mode="json"),
-            "prior": prior_artifact.ref,
-            "dataset": dataset.ref,
-            "obs_dim": obs_dim,
-            "act_dim": act_dim,
-            "horizon": horizon,
-            "skill_encoding": "one-hot",
-            # execute() reads the path from row 1, so row 0 has a target only up to H - 2 on
-            "idm_lookahead": max(1, min(config.idm_lookahead, horizon - 2)),
-        }
+        run_config = SkillsRecord.model_validate(
+            {
+                **config.model_dump(),
+                "prior": prior_artifact.ref,
+                "dataset": dataset.ref,
+                "obs_dim": obs_dim,
+                "act_dim": act_dim,
+                "horizon": horizon,
+                # execute() reads the path from row 1, so row 0 has a target only to H - 2
+                "idm_lookahead": max(1, min(config.idm_lookahead, horizon - 2)),
+            }
+        ).model_dump(mode="json")
         result = train(
             objective,
             directory=directory,
@@ -592,7 +402,7 @@ def train_skills(
         # independent of the policy: fitted once, at the end
         if config.act_by == "inverse-dynamics":
             idm = InverseDynamics(obs_dim, act_dim, int(run_config["idm_lookahead"])).to(dev)
-            fit = fit_inverse_dynamics(idm, view, policy.normalizer, config)
+            fit = fit_inverse_dynamics(idm, view, policy.normalizer, config.idm_steps, config.seed)
             weights[INVERSE_DYNAMICS_FILE] = idm.state_dict()
         metrics = {k: round(v, 6) for k, v in {**result.final, **fit}.items()}
         metrics["steps"] = float(result.steps)
@@ -625,27 +435,27 @@ def _publish_planner(
         )
     load_diffusion_prior(prior_artifact, "method=diffuser")
     guide = store.resolve(config.guide)
-    gc = guide.manifest.config
-    if guide.manifest.kind != "skills" or gc.get("method") != "didi":
+    g = record_of(guide)
+    if g.method != "didi":
         raise UsageError(
             f"{guide.ref} is not a DIDI skills artifact", hint="pass --set guide=skills/NAME"
         )
-    if store.resolve(str(gc["prior"])).path != prior_artifact.path:
+    if store.resolve(g.prior).path != prior_artifact.path:
         raise UsageError(
-            f"{guide.ref} was trained against {gc['prior']}, not {prior_artifact.ref}",
-            hint=f"pass --prior {gc['prior']}",
+            f"{guide.ref} was trained against {g.prior}, not {prior_artifact.ref}",
+            hint=f"pass --prior {g.prior}",
         )
-    keep = ["skills", "obs_dim", "act_dim", "horizon", "dataset"]
-    keep += ["disc_hidden", "disc_start", "disc_actions", "disc_feature", "reward_weight"]
-    keep += ["idm_lookahead"]
-    run_config = {
-        **config.model_dump(mode="json"),
-        **{key: gc[key] for key in keep if key in gc},
-        "act_by": gc.get("act_by", "plan"),  # it executes as its guide does
-        "prior": prior_artifact.ref,
-        "guide": guide.ref,
-        "skill_encoding": "one-hot",
-    }
+    # the planner acts on the guide's skills with the guide's discriminator and executor
+    kept = ("skills", "obs_dim", "act_dim", "horizon", "dataset", "disc_hidden", "disc_start",
+            "disc_actions", "disc_feature", "reward_weight", "idm_lookahead", "act_by")  # fmt: skip
+    run_config = SkillsRecord.model_validate(
+        {
+            **config.model_dump(),
+            **{key: getattr(g, key) for key in kept},
+            "prior": prior_artifact.ref,
+            "guide": guide.ref,
+        }
+    ).model_dump(mode="json")
     require_reward(config.planner, guide.has_file(REWARD_FILE), guide.ref)
     with store.draft("skills", name) as draft:
         shutil.copy(guide.file(DISCRIMINATOR_FILE), draft.dir / DISCRIMINATOR_FILE)
@@ -656,7 +466,7 @@ def _publish_planner(
         draft.parents = [
             prior_artifact.as_parent("prior"),
             guide.as_parent("guide"),
-            store.resolve(str(gc["dataset"])).as_parent("dataset"),
+            store.resolve(g.dataset).as_parent("dataset"),
         ]
         draft.metrics = {}
         draft.info = {"env": guide.manifest.info.get("env")}
@@ -726,59 +536,3 @@ def _imitation_objective(
         lr_schedule=config.lr_schedule,
         steps=config.steps,
     )
-
-
-def load_policy(artifact: Artifact) -> SkillPolicy:
-    """Rebuilds the skill policy from its artifact alone."""
-    c = artifact.manifest.config
-    policy = SkillPolicy(
-        int(c["obs_dim"]),
-        int(c["act_dim"]),
-        num_skills=int(c["skills"]),
-        horizon=int(c["horizon"]),
-        channels=int(c["channels"]),
-        dim_mults=tuple(int(m) for m in c["dim_mults"]),
-        residual=bool(c.get("policy_residual", False)),
-    )
-    load_into(policy, artifact.file(POLICY_FILE))
-    return policy.eval()
-
-
-def load_executor(artifact: Artifact) -> InverseDynamics | None:
-    """The artifact's inverse-dynamics executor, or None where it acts by the plan's own
-    actions (act_by = "plan", and artifacts from before the executor existed)."""
-    c = artifact.manifest.config
-    if c.get("act_by", "plan") != "inverse-dynamics":
-        return None
-    idm = InverseDynamics(int(c["obs_dim"]), int(c["act_dim"]), int(c["idm_lookahead"]))
-    load_into(idm, artifact.file(INVERSE_DYNAMICS_FILE))
-    return idm.eval()
-
-
-def load_discriminator(artifact: Artifact) -> Discriminator:
-    """Rebuilds a DIDI skills artifact's discriminator from the artifact alone."""
-    c = artifact.manifest.config
-    disc = Discriminator(
-        int(c["obs_dim"]),
-        int(c["horizon"]),
-        int(c["skills"]),
-        int(c["disc_hidden"]),
-        with_start=bool(c.get("disc_start", False)),
-        act_dim=int(c["act_dim"]),
-        with_actions=bool(c.get("disc_actions", False)),
-        feature=c.get("disc_feature", "displacement"),
-    )
-    load_into(disc, artifact.file(DISCRIMINATOR_FILE))
-    return disc.eval()
-
-
-def load_reward(artifact: Artifact) -> RewardModel | None:
-    """The skills artifact's reward model R(tau), or None where it was trained without one."""
-    if not artifact.has_file(REWARD_FILE):
-        return None
-    c = artifact.manifest.config
-    reward = RewardModel(
-        int(c["horizon"]), int(c["obs_dim"]), int(c["act_dim"]), int(c["disc_hidden"])
-    )
-    load_into(reward, artifact.file(REWARD_FILE))
-    return reward.eval()

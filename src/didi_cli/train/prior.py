@@ -4,40 +4,28 @@ from __future__ import annotations
 
 import copy
 import shutil
-from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
 import torch
 
-from didi_cli.data.episodes import Episodes, read_episodes
-from didi_cli.data.windows import Segments, make_segments, split_episodes
-from didi_cli.errors import DataError, UsageError
-from didi_cli.models.diffusion import DiffusionPrior, PriorConfig
+from didi_cli.data.view import DatasetView, open_dataset
+from didi_cli.data.windows import Segments, make_segments
+from didi_cli.errors import DataError
+from didi_cli.models.diffusion import PriorConfig
 from didi_cli.models.normalizer import Normalizer
-from didi_cli.models.vae import TrajectoryVAE
+from didi_cli.skills.config import PriorRecord
+from didi_cli.skills.load import MODEL_FILE, Prior, build_prior
 from didi_cli.store import Artifact, Store, check_name
 from didi_cli.train.loop import (
     Progress,
     finished_run,
     hold_run,
-    load_into,
     publish,
     resolve_device,
     run_dir,
     seed_everything,
     train,
 )
-
-MODEL_FILE = "model.pt"
-
-Prior = DiffusionPrior | TrajectoryVAE
-
-
-def build_prior(obs_dim: int, act_dim: int, config: PriorConfig) -> Prior:
-    if config.model == "vae":
-        return TrajectoryVAE(obs_dim, act_dim, config)
-    return DiffusionPrior(obs_dim, act_dim, config)
 
 
 @torch.no_grad()
@@ -108,38 +96,6 @@ class PriorObjective:
         loss = float(self.ema.loss(self.val_batches.take(idx)))
         torch.set_rng_state(state)
         return {"val/prior_loss": loss}
-
-
-@dataclass(frozen=True)
-class DatasetView:
-    """A dataset artifact's episodes, split by whole episodes."""
-
-    artifact: Artifact
-    episodes: Episodes
-    train_ids: np.ndarray
-    val_ids: np.ndarray
-
-    @property
-    def env_id(self) -> str | None:
-        env = self.artifact.manifest.info.get("env")
-        return str(env) if env else None
-
-
-def open_dataset(artifact: Artifact, val_fraction: float, seed: int) -> DatasetView:
-    if artifact.manifest.kind != "dataset":
-        raise UsageError(
-            f"{artifact.ref} is a {artifact.manifest.kind}, not a dataset",
-            hint="pass --dataset dataset/NAME",
-        )
-    episodes = read_episodes(artifact.file("data.h5"))
-    train_ids, val_ids = split_episodes(episodes.num_episodes, val_fraction, seed)
-    if len(train_ids) < len(val_ids):
-        raise UsageError(
-            f"val_fraction {val_fraction} leaves {len(train_ids)} training episode(s) of "
-            f"{episodes.num_episodes} (validation takes {len(val_ids)})",
-            hint="use val_fraction <= 0.5, or 0 to train on every episode",
-        )
-    return DatasetView(artifact, episodes, train_ids, val_ids)
 
 
 def train_prior(
@@ -219,32 +175,12 @@ def train_prior(
 
 
 def prior_run_config(dataset: Artifact, view: DatasetView, config: PriorConfig) -> dict[str, Any]:
-    return {
-        **config.model_dump(mode="json"),
-        "dataset": dataset.ref,
-        "obs_dim": view.episodes.obs_dim,
-        "act_dim": view.episodes.act_dim,
-        "val_episodes": [int(i) for i in view.val_ids],
-    }
-
-
-def load_prior(artifact: Artifact) -> Prior:
-    """Rebuilds a prior (diffusion or VAE) from its artifact alone (config + state dict)."""
-    c = artifact.manifest.config
-    config = PriorConfig.model_validate(
-        {k: v for k, v in c.items() if k in PriorConfig.model_fields}
+    """The prior's record, as its manifest (and its checkpoint) keep it."""
+    record = PriorRecord(
+        **config.model_dump(),
+        dataset=dataset.ref,
+        obs_dim=view.episodes.obs_dim,
+        act_dim=view.episodes.act_dim,
+        val_episodes=[int(i) for i in view.val_ids],
     )
-    model = build_prior(int(c["obs_dim"]), int(c["act_dim"]), config)
-    load_into(model, artifact.file(MODEL_FILE))
-    return model.eval()
-
-
-def load_diffusion_prior(artifact: Artifact, purpose: str) -> DiffusionPrior:
-    """load_prior, refusing a VAE prior with a message that names ``purpose``."""
-    prior = load_prior(artifact)
-    if not isinstance(prior, DiffusionPrior):
-        raise UsageError(
-            f"{artifact.ref} is a VAE prior; {purpose} needs a diffusion prior",
-            hint="train one with didi train-prior (model=diffusion, the default)",
-        )
-    return prior
+    return record.model_dump(mode="json")

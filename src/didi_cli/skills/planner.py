@@ -10,7 +10,7 @@ the guide rates highest is returned. This is what DIDI's single forward pass rep
 
 The skills it plans for are a DIDI skills artifact's: its discriminator is the guide
 (``didi train-skills --set method=diffuser --set guide=skills/NAME`` publishes a planner
-artifact that holds a copy of it).
+artifact that holds a copy of it; ``didi_cli.skills.load_planner`` rebuilds it).
 """
 
 from __future__ import annotations
@@ -18,26 +18,12 @@ from __future__ import annotations
 import numpy.typing as npt
 import torch
 import torch.nn.functional as F
-from pydantic import Field
 
-from didi_cli.api import Array, Behaviour
-from didi_cli.config import Config
 from didi_cli.errors import UsageError
 from didi_cli.models.diffusion import DiffusionPrior
 from didi_cli.models.skills import Discriminator, InverseDynamics, RewardModel
-from didi_cli.store import Artifact, Store
-
-
-class PlannerConfig(Config):
-    """The planner's settings (``--set planner.KEY=...`` of ``method=diffuser``)."""
-
-    steps: int = Field(default=20, gt=0)  # reverse DDIM steps, as Diffuser's 20
-    plans: int = Field(default=64, gt=0)
-    guide_steps: int = Field(default=2, ge=0)
-    scale: float = Field(default=0.1, ge=0.0)
-    unguided_last: int = Field(default=2, ge=0)
-    # reward guidance: log q(z | x0) + reward_weight * R(x0), R the guide's reward model
-    reward_weight: float = Field(default=0.0, ge=0.0)
+from didi_cli.skills.behaviour import Array, Behaviour
+from didi_cli.skills.config import PlannerConfig
 
 
 def require_reward(config: PlannerConfig, has_reward: bool, guide: str) -> None:
@@ -74,35 +60,6 @@ class DiffuserPlanner(Behaviour):
             require_reward(self.config, reward is not None, "the guide")
             assert reward is not None
             self.reward = reward.to(self.device).eval().requires_grad_(False)
-
-    @classmethod
-    def from_skills(
-        cls,
-        store: Store,
-        skills: Artifact,
-        config: PlannerConfig | None = None,
-        device: str = "cpu",
-    ) -> DiffuserPlanner:
-        """The planner over a skills artifact's prior, guided by its discriminator: a DIDI
-        skills artifact, or a diffuser artifact (its settings unless ``config`` is given)."""
-        from didi_cli.train.didi import load_discriminator, load_executor, load_reward
-        from didi_cli.train.prior import load_diffusion_prior
-
-        c = skills.manifest.config
-        if config is None and c.get("method") == "diffuser":
-            config = PlannerConfig.model_validate(c["planner"])
-        prior = load_diffusion_prior(store.resolve(str(c["prior"])), "the Diffuser planner")
-        planner = cls(
-            prior,
-            load_discriminator(skills),
-            int(c["skills"]),
-            config,
-            reward=load_reward(skills),
-            executor=load_executor(skills),
-            device=device,
-        )
-        planner.artifact = skills
-        return planner
 
     @property
     def num_skills(self) -> int:

@@ -1,0 +1,116 @@
+"""What acts: a behaviour plans segments from states for a skill and acts on the first
+step, in raw units. ``Skills`` is the distilled policy (one forward pass); the Diffuser
+planner (``didi_cli.skills.planner``) acts behind the same interface."""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+import torch
+
+from didi_cli.errors import UsageError
+from didi_cli.models.skills import InverseDynamics, SkillPolicy
+from didi_cli.store import Artifact
+
+Array = npt.NDArray[np.float32]
+
+
+class Behaviour:
+    """What acts from a state and a skill: ``plan_batch`` in subclasses; ``plan``, ``act``
+    and skill-vector parsing here. Raw units in and out.
+
+    ``skill`` is an index in [0, K) or a skill vector of length K (one-hot for a learned
+    skill; convex combinations interpolate between skills).
+    """
+
+    obs_dim: int
+    act_dim: int
+    horizon: int
+    device: torch.device
+    artifact: Artifact | None = None  # the skills artifact it was loaded from
+
+    @property
+    def num_skills(self) -> int:
+        raise NotImplementedError
+
+    def plan_batch(self, obs: npt.ArrayLike, skill: int | npt.ArrayLike) -> Array:
+        """(B, obs_dim) raw states -> (B, H, obs_dim + act_dim) raw segments."""
+        raise NotImplementedError
+
+    def observations(self, obs: npt.ArrayLike) -> torch.Tensor:
+        """(B, obs_dim) raw states as a tensor on the device, shape-checked."""
+        o = torch.as_tensor(np.asarray(obs, dtype=np.float32), device=self.device)
+        if o.ndim != 2 or o.shape[1] != self.obs_dim:
+            raise UsageError(
+                f"observations must be (B, {self.obs_dim}), got {tuple(o.shape)}",
+                hint="pass raw environment observations",
+            )
+        return o
+
+    def skill_vectors(self, skill: int | npt.ArrayLike, batch: int) -> torch.Tensor:
+        if isinstance(skill, int | np.integer):
+            if not 0 <= int(skill) < self.num_skills:
+                raise UsageError(
+                    f"skill {skill} is out of range", hint=f"use 0..{self.num_skills - 1}"
+                )
+            z = torch.zeros(self.num_skills)
+            z[int(skill)] = 1.0
+        else:
+            z = torch.as_tensor(np.asarray(skill, dtype=np.float32))
+            if z.shape[-1] != self.num_skills:
+                raise UsageError(
+                    f"a skill vector needs {self.num_skills} entries, got {z.shape[-1]}",
+                    hint="pass an index or a vector of length K",
+                )
+        z = z.reshape(-1, self.num_skills).to(self.device)
+        return z.expand(batch, -1) if z.shape[0] == 1 else z
+
+    def plan(self, obs: npt.ArrayLike, skill: int | npt.ArrayLike = 0) -> Array:
+        """(obs_dim,) -> (H, obs_dim + act_dim); (B, obs_dim) -> (B, H, obs_dim + act_dim)."""
+        o = np.asarray(obs, dtype=np.float32)
+        out = self.plan_batch(o.reshape(-1, o.shape[-1]), skill)
+        return out[0] if o.ndim == 1 else out
+
+    def act(self, obs: npt.ArrayLike, skill: int | npt.ArrayLike = 0) -> Array:
+        """The first action of the plan: (act_dim,) or (B, act_dim), raw units."""
+        o = np.asarray(obs, dtype=np.float32)
+        segment = self.plan_batch(o.reshape(-1, o.shape[-1]), skill)
+        actions = segment[:, 0, self.obs_dim :]
+        return actions[0] if o.ndim == 1 else actions
+
+
+class Skills(Behaviour):
+    """A trained skill library: one policy forward pass per plan, and (where it has one)
+    an executor, a small MLP that reads the executed actions off the plan's states.
+
+    Built from modules; ``didi_cli.skills.load_skills`` builds one from an artifact.
+    """
+
+    def __init__(
+        self,
+        policy: SkillPolicy,
+        executor: InverseDynamics | None = None,
+        *,
+        env_id: str | None = None,
+        artifact: Artifact | None = None,
+        device: str = "cpu",
+    ) -> None:
+        self.artifact = artifact
+        self.device = torch.device(device)
+        self.policy = policy.to(self.device).eval()
+        self.executor = executor.to(self.device).eval() if executor is not None else None
+        self.obs_dim, self.act_dim, self.horizon = policy.obs_dim, policy.act_dim, policy.horizon
+        self.env_id = env_id
+
+    @property
+    def num_skills(self) -> int:
+        return self.policy.num_skills
+
+    @torch.no_grad()
+    def plan_batch(self, obs: npt.ArrayLike, skill: int | npt.ArrayLike) -> Array:
+        o = self.observations(obs)
+        z = self.skill_vectors(skill, o.shape[0])
+        segment = self.policy(self.policy.normalize_state(o), z)
+        if self.executor is not None:  # the actions that head for the plan's states
+            segment = self.executor.execute(segment)
+        return self.policy.normalizer.unnormalize(segment).cpu().numpy()
