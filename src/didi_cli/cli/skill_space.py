@@ -2,8 +2,7 @@
 
 from __future__ import annotations
 
-import json
-from typing import TYPE_CHECKING, Annotated
+from typing import Annotated
 
 import typer
 from rich.table import Table
@@ -21,10 +20,6 @@ from didi_cli.cli.common import (
     stderr,
     stdout,
 )
-from didi_cli.store import Artifact, Store
-
-if TYPE_CHECKING:  # torch loads only when a command runs, not for --help
-    from didi_cli.eval.stitch import StitchConfig, StitchResult
 
 SkillsArg = Annotated[str, typer.Argument(help="Skills reference (or - for stdin).")]
 EpisodesOpt = Annotated[
@@ -46,7 +41,7 @@ def stitch(
 ) -> None:
     """Switch skills mid-episode on a schedule; check each stretch against its skill."""
     from didi_cli.eval.stitch import StitchConfig
-    from didi_cli.eval.stitch import stitch as run
+    from didi_cli.report.publish import publish_stitch
 
     st = open_store(store)
     artifact = resolve(st, skills)
@@ -56,8 +51,7 @@ def stitch(
         sets=tuple(set_ or ()),
         overrides={"episodes": episodes, "seed": seed},
     )
-    result = run(st, artifact, schedule, conf)
-    published = _publish_stitch(st, artifact, result, conf, schedule)
+    published, result = publish_stitch(st, artifact, schedule, conf)
     files = {name: str(published.path / name) for name in published.manifest.files}
     if json_:
         emit_json(
@@ -87,58 +81,6 @@ def stitch(
     stdout.print(f"figure: {files.get('stitch.png')}\nreport: {published.ref}")
 
 
-def _publish_stitch(
-    st: Store, artifact: Artifact, result: StitchResult, conf: StitchConfig, schedule: str
-) -> Artifact:
-    from didi_cli.report.figures import stitch_figure
-    from didi_cli.report.video import replay_frames, write_gif
-
-    run = result.rollouts
-    observations = [run.observations[e, : run.lengths[e] + 1] for e in range(len(run.lengths))]
-    skills = [s.skill for s in result.schedule]
-    labels = [
-        f"episode {ep['episode']}: "
-        + " ".join("ok" if s.get("matched") else "x" for s in ep["stretches"])
-        + (" | breakdown" if ep["breakdown"] else "")
-        for ep in result.episodes
-    ]
-    with st.draft("stitch", artifact.manifest.name) as draft:
-        stitch_figure(
-            draft.dir / "stitch.png",
-            observations,
-            result.bounds,
-            skills,
-            env_id=result.env_id,
-            labels=labels,
-            title=f"{artifact.ref}: schedule {schedule}",
-        )
-        steps = [s.skill for s in result.schedule for _ in range(s.steps)]
-        border = [_rgb(k) for k in steps]
-        frames = replay_frames(result.env_id, observations[0], border=border, every=2)
-        if frames:
-            write_gif(draft.dir / "stitch.gif", frames, fps=5)
-        report = {"metrics": result.metrics, "episodes": result.episodes, "notes": result.notes}
-        (draft.dir / "report.json").write_text(json.dumps(report, indent=2) + "\n")
-        draft.config = {
-            **conf.model_dump(mode="json"),
-            "skills": artifact.ref,
-            "schedule": schedule,
-        }
-        draft.parents = [artifact.as_parent("skills")]
-        draft.metrics = result.metrics
-        draft.info = dict(result.notes)
-    assert draft.artifact is not None
-    return draft.artifact
-
-
-def _rgb(skill: int) -> tuple[int, int, int]:
-    """The skill's tab10 colour, as in the figures."""
-    import matplotlib
-
-    r, g, b, _ = matplotlib.colormaps["tab10"](skill % 10)
-    return int(r * 255), int(g * 255), int(b * 255)
-
-
 def interpolate(
     skills: SkillsArg,
     from_: Annotated[int, typer.Option("--from", help="Skill A (alpha 0).")],
@@ -153,8 +95,7 @@ def interpolate(
 ) -> None:
     """Blend two skills, z = (1 - alpha) z_A + alpha z_B; does the outcome move from A's to B's?"""
     from didi_cli.eval.interpolate import InterpolateConfig
-    from didi_cli.eval.interpolate import interpolate as run
-    from didi_cli.report.figures import interpolation_figure
+    from didi_cli.report.publish import publish_interpolation
 
     st = open_store(store)
     artifact = resolve(st, skills)
@@ -164,53 +105,25 @@ def interpolate(
         sets=tuple(set_ or ()),
         overrides={"episodes": episodes, "seed": seed},
     )
-    result = run(st, artifact, from_, to, steps, conf)
-    with st.draft("interpolation", artifact.manifest.name) as draft:
-        interpolation_figure(
-            draft.dir / "interpolation.png",
-            result.alphas,
-            result.progress,
-            result.rollouts,
-            env_id=result.env_id,
-            title=f"{artifact.ref}: skill {from_} -> {to}, "
-            f"rank correlation {result.metrics.get('rank_correlation', float('nan')):.2f}",
-        )
-        report = {
-            "metrics": result.metrics,
-            "alphas": result.alphas.tolist(),
-            "progress": result.progress.round(6).tolist(),
-            "notes": result.notes,
-        }
-        (draft.dir / "report.json").write_text(json.dumps(report, indent=2) + "\n")
-        draft.config = {
-            **conf.model_dump(mode="json"),
-            "skills": artifact.ref,
-            "from": from_,
-            "to": to,
-            "steps": steps,
-        }
-        draft.parents = [artifact.as_parent("skills")]
-        draft.metrics = result.metrics
-        draft.info = dict(result.notes)
-    assert draft.artifact is not None
-    figure = draft.artifact.path / "interpolation.png"
+    published, result = publish_interpolation(st, artifact, from_, to, steps, conf)
+    figure = published.path / "interpolation.png"
     if json_:
         emit_json(
             {
-                "artifact": draft.artifact.ref,
+                "artifact": published.ref,
                 "skills": artifact.ref,
                 "metrics": result.metrics,
-                "alphas": report["alphas"],
-                "progress": report["progress"],
+                "alphas": result.alphas.tolist(),
+                "progress": result.progress.round(6).tolist(),
                 "notes": result.notes,
                 "figure": str(figure),
             }
         )
         return
-    _metrics_table(draft.artifact.ref, result.metrics)
+    _metrics_table(published.ref, result.metrics)
     if "warning" in result.notes:
         stderr.print(f"[yellow]warning:[/yellow] {result.notes['warning']}")
-    stdout.print(f"figure: {figure}\nreport: {draft.artifact.ref}")
+    stdout.print(f"figure: {figure}\nreport: {published.ref}")
 
 
 def _metrics_table(title: str, metrics: dict[str, float]) -> None:
