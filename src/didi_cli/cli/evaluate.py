@@ -57,7 +57,7 @@ def evaluate(
     """Measure skills: diversity, discriminability, in-distribution score, rollouts; draw them."""
 
     from didi_cli.eval.evaluate import EvalConfig
-    from didi_cli.report.publish import publish_comparison, publish_evaluation
+    from didi_cli.report.publish import context_of, publish_comparison, publish_evaluation
 
     if export is not None and not export.parent.is_dir():
         raise UsageError(
@@ -95,6 +95,7 @@ def evaluate(
                 "figure": str(figure),
                 "export": str(export) if export else None,
                 "notes": result.notes,
+                **context_of(result),
             }
         )
         return

@@ -11,7 +11,7 @@ import numpy.typing as npt
 from pydantic import Field
 
 from didi_cli.config import Config
-from didi_cli.data.episodes import h5_writer, read_eval_labels
+from didi_cli.data.episodes import EvalLabels, h5_writer, read_eval_labels
 from didi_cli.data.view import DatasetView, trained_on
 from didi_cli.data.windows import Segments, make_segments
 from didi_cli.envs.locomotion import (
@@ -25,7 +25,7 @@ from didi_cli.envs.locomotion import (
 from didi_cli.errors import UsageError
 from didi_cli.eval import metrics as M
 from didi_cli.eval.rollout import Rollouts, can_simulate, rollout
-from didi_cli.skills import Behaviour, open_behaviour
+from didi_cli.skills import open_behaviour
 from didi_cli.store import Artifact, Store
 
 METRICS = ("diversity", "multimodality", "discriminability", "in_distribution", "modes", "rollouts")
@@ -47,21 +47,41 @@ class EvalConfig(Config):
 
 @dataclass
 class Evaluation:
+    """What ``evaluate`` measured. ``notes`` are sentences for a reader (how a number was
+    measured, why one was skipped); what code needs has its own field."""
+
     metrics: dict[str, float]
     per_skill: list[dict[str, Any]]
-    notes: dict[str, Any]
+    notes: dict[str, str]
     starts: npt.NDArray[np.float32]
     segments: npt.NDArray[np.float32]  # (K, M, H, D) raw
+    dataset: str  # the reference of the dataset the start states come from
+    env_id: str | None  # the simulator the rollouts ran in, if any
+    starts_from: str  # where the start states were drawn
     rollouts: list[Rollouts] = field(default_factory=list)
     data_segments: npt.NDArray[np.float32] | None = None
 
 
-def _with_ci(name: str, values: list[float], out: dict[str, float]) -> None:
+@dataclass
+class Part:
+    """The scores of one part of an evaluation: overall metrics, per-skill entries and notes."""
+
+    metrics: dict[str, float] = field(default_factory=dict)
+    per_skill: list[dict[str, Any]] = field(default_factory=list)
+    notes: dict[str, str] = field(default_factory=dict)
+
+    def add(self, other: Part) -> None:
+        self.metrics.update(other.metrics)
+        self.notes.update(other.notes)
+        for mine, theirs in zip(self.per_skill, other.per_skill, strict=False):
+            mine.update(theirs)
+
+
+def mean_ci(name: str, values: list[float]) -> dict[str, float]:
+    """``name``: the mean of repeated measurements; ``name_ci95``: its 95% interval."""
     arr = np.asarray(values)
-    out[name] = round(float(arr.mean()), 6)
-    out[f"{name}_ci95"] = round(
-        float(1.96 * arr.std(ddof=1) / np.sqrt(len(arr))) if len(arr) > 1 else 0.0, 6
-    )
+    spread = float(1.96 * arr.std(ddof=1) / np.sqrt(len(arr))) if len(arr) > 1 else 0.0
+    return {name: round(float(arr.mean()), 6), f"{name}_ci95": round(spread, 6)}
 
 
 def pick_starts(
@@ -97,6 +117,8 @@ def pick_starts(
 def evaluate(
     store: Store, artifact: Artifact, config: EvalConfig, wanted: set[str] | None = None
 ) -> Evaluation:
+    """Plans from held-out start states, scores the plans against the data's own
+    continuations, and (with a simulator) rolls every skill out in closed loop."""
     if artifact.manifest.kind != "skills":
         raise UsageError(
             f"{artifact.ref} is a {artifact.manifest.kind}, not skills", hint="pass skills/NAME"
@@ -111,7 +133,6 @@ def evaluate(
     planner = artifact.manifest.config.get("method") == "diffuser"
     episodes = config.planner_episodes if planner else config.episodes
     view = trained_on(store, artifact)
-    dataset = view.artifact
     ep, h, k = view.episodes, skills.horizon, skills.num_skills
     rng = np.random.default_rng(config.seed)
     import torch
@@ -119,97 +140,130 @@ def evaluate(
     torch.manual_seed(config.seed)  # a planner samples noise: the same seed, the same plans
     start_rows, start_source = pick_starts(view, h, config.starts, config.samples, rng)
     starts = ep.observations[start_rows]
-    m = len(start_rows)
     segments = np.stack([skills.plan_batch(starts, i) for i in range(k)])  # (K, M, H, D)
-    obs_std = ep.observations.std(axis=0)
-    windows = make_segments(ep, h)  # every real segment, shared by the metrics below
+    windows = make_segments(ep, h)  # every real segment, shared by the parts below
     real = windows.rows[start_rows[:, None] + np.arange(h)[None, :]]  # the data's continuation
-    feats = M.displacement_features(
-        segments[..., : skills.obs_dim], obs_std, config.stride
-    ).reshape(k * m, -1)
-    real_feats = M.displacement_features(real[..., : skills.obs_dim], obs_std, config.stride)
-    skill_of = np.repeat(np.arange(k), m)
-    start_of = np.tile(np.arange(m), k)
-    out: dict[str, float] = {"skills": float(k), "samples": float(m)}
-    notes: dict[str, Any] = {
-        "feature_space": M.FEATURE_SPACE.format(stride=config.stride),
-        "starts": f"{config.starts} states, {start_source}",
-        "dataset": dataset.ref,
-    }
-    if "diversity" in want:
-        _with_ci("diversity", [M.diversity(feats, rng) for _ in range(config.repeats)], out)
-        _with_ci(
-            "data_diversity", [M.diversity(real_feats, rng) for _ in range(config.repeats)], out
-        )
-        per_start = feats.reshape(k, m, -1)
-        values = [M.skill_diversity(per_start, rng) for _ in range(config.repeats)]
-        _with_ci("skill_diversity", values, out)
-    if "multimodality" in want:
-        _with_ci(
-            "multimodality",
-            [M.multimodality(feats, skill_of, rng) for _ in range(config.repeats)],
-            out,
-        )
-    if "discriminability" in want and k > 1:
-        judged = M.skill_features(segments[..., : skills.obs_dim], obs_std, config.stride)
-        accuracy = M.heldout_accuracy(judged.reshape(k * m, -1), skill_of, start_of)
-        out["discriminability"] = round(accuracy, 6)
-        notes["discriminability"] = (
-            "fresh linear (logistic) classifiers, each fitted on the segments of half the"
-            " start states and scored on the rest (both halves of five random halvings,"
-            " averaged); they read " + M.SKILL_FEATURE_SPACE.format(stride=config.stride)
-        )
+    scores = Part(
+        {"skills": float(k), "samples": float(len(start_rows))},
+        [{"skill": i} for i in range(k)],
+        {"feature_space": M.FEATURE_SPACE.format(stride=config.stride)},
+    )
+    plans = Plans(segments, real, ep.observations.std(axis=0), skills.obs_dim, config, rng)
+    scores.add(plans.spread(want))
     reference = np.zeros((0, h, 0))
     if "in_distribution" in want:
-        out["roughness"] = round(M.roughness(segments[..., : skills.obs_dim], obs_std), 6)
-        out["data_roughness"] = round(M.roughness(real[..., : skills.obs_dim], obs_std), 6)
-        # both sides start from the same states: the plans and the data's own continuations
         reference, seg_std = _reference(view, windows, start_rows, rng)
-        if len(reference):
-            generated = segments.reshape(k * m, h, -1)
-            scores = M.in_distribution(
-                generated, real, reference, seg_std, skills.obs_dim, config.stride
-            )
-            out.update({key: round(v, 6) for key, v in scores.items()})
-        else:
-            notes["in_distribution"] = (
-                f"skipped: each of the {len(view.train_ids)} training episodes holds an"
-                " evaluated start state, so no episode is left to compare against (fewer"
-                " --samples, or a dataset of more episodes, gives one)"
-            )
-    per_skill: list[dict[str, Any]] = [{"skill": i} for i in range(k)]
-    labels = read_eval_labels(dataset.file("data.h5"))
+        scores.add(plans.closeness(reference, seg_std, len(view.train_ids)))
+    labels = read_eval_labels(view.artifact.file("data.h5"))
     if "modes" in want and labels is not None:
-        _modes(
-            view,
-            labels.mode,
-            labels.names,
-            feats,
-            skill_of,
-            windows,
-            config,
-            obs_std,
-            out,
-            per_skill,
-            notes,
-        )
+        scores.add(mode_scores(view, labels, plans.features(), k, windows, config))
     results: list[Rollouts] = []
     if "rollouts" in want and episodes > 0 and can_simulate(view.env_id):
         assert view.env_id is not None
-        results = _rollouts(skills, view, starts[:episodes], config, labels, out, per_skill, notes)
-        notes["env"] = view.env_id
+        results = [
+            rollout(skills, i, view.env_id, starts[:episodes], max_steps=config.max_steps,
+                    seed=config.seed, replan_every=config.replan_every)
+            for i in range(k)
+        ]  # fmt: skip
+        scores.add(rollout_scores(view, results, labels, config))
         executed = _executed_segments(results, h)
         if "in_distribution" in want and len(executed) and len(reference):
             # what the skills do when they act, against the data from the same states
-            scores = M.in_distribution(
+            ratio = M.in_distribution(
                 executed, real[:episodes], reference, seg_std, skills.obs_dim, config.stride
-            )
-            out["rollout_in_distribution_ratio"] = round(scores["in_distribution_ratio"], 6)
+            )["in_distribution_ratio"]
+            scores.metrics["rollout_in_distribution_ratio"] = round(ratio, 6)
     elif planner and config.episodes > 0:
-        notes["rollouts"] = "skipped for a planner; --set planner_episodes=N runs them"
+        scores.notes["rollouts"] = "skipped for a planner; --set planner_episodes=N runs them"
     elif "rollouts" in want and episodes > 0 and locomotion_name(view.env_id) is not None:
-        notes["rollouts"] = f"skipped: {view.env_id} needs the mujoco extra ({INSTALL_HINT})"
-    return Evaluation(out, per_skill, notes, starts, segments, results, real)
+        scores.notes["rollouts"] = f"skipped: {view.env_id} needs the mujoco extra ({INSTALL_HINT})"
+    return Evaluation(
+        scores.metrics,
+        scores.per_skill,
+        scores.notes,
+        starts,
+        segments,
+        dataset=view.artifact.ref,
+        env_id=view.env_id if results else None,
+        starts_from=f"{config.starts} states, {start_source}",
+        rollouts=results,
+        data_segments=real,
+    )
+
+
+@dataclass
+class Plans:
+    """The skills' plans from the start states (K, M, H, D) beside the data's own
+    continuations from the same states (M, H, D), raw units."""
+
+    segments: np.ndarray
+    real: np.ndarray
+    obs_std: np.ndarray
+    obs_dim: int
+    config: EvalConfig
+    rng: np.random.Generator
+
+    def features(self) -> np.ndarray:
+        """(K * M, F): the displacement features of every plan, skill-major."""
+        k, m = self.segments.shape[:2]
+        states = self.segments[..., : self.obs_dim]
+        return M.displacement_features(states, self.obs_std, self.config.stride).reshape(k * m, -1)
+
+    def spread(self, want: set[str]) -> Part:
+        """Diversity (all pairs, the data's, between the skills at a state), multimodality
+        within each skill, and held-out discriminability."""
+        c, rng = self.config, self.rng
+        k, m = self.segments.shape[:2]
+        feats = self.features()
+        skill_of, start_of = np.repeat(np.arange(k), m), np.tile(np.arange(m), k)
+        part = Part()
+        if "diversity" in want:
+            real = M.displacement_features(self.real[..., : self.obs_dim], self.obs_std, c.stride)
+            part.metrics.update(
+                mean_ci("diversity", [M.diversity(feats, rng) for _ in range(c.repeats)])
+            )
+            part.metrics.update(
+                mean_ci("data_diversity", [M.diversity(real, rng) for _ in range(c.repeats)])
+            )
+            per_start = feats.reshape(k, m, -1)
+            values = [M.skill_diversity(per_start, rng) for _ in range(c.repeats)]
+            part.metrics.update(mean_ci("skill_diversity", values))
+        if "multimodality" in want:
+            values = [M.multimodality(feats, skill_of, rng) for _ in range(c.repeats)]
+            part.metrics.update(mean_ci("multimodality", values))
+        if "discriminability" in want and k > 1:
+            judged = M.skill_features(self.segments[..., : self.obs_dim], self.obs_std, c.stride)
+            accuracy = M.heldout_accuracy(judged.reshape(k * m, -1), skill_of, start_of)
+            part.metrics["discriminability"] = round(accuracy, 6)
+            part.notes["discriminability"] = (
+                "fresh linear (logistic) classifiers, each fitted on the segments of half the"
+                " start states and scored on the rest (both halves of five random halvings,"
+                " averaged); they read " + M.SKILL_FEATURE_SPACE.format(stride=c.stride)
+            )
+        return part
+
+    def closeness(self, reference: np.ndarray, seg_std: np.ndarray, train_episodes: int) -> Part:
+        """Roughness, and how near the plans lie to the data against the data's own
+        continuations (the in-distribution ratio and its parts)."""
+        states = self.segments[..., : self.obs_dim]
+        part = Part()
+        part.metrics["roughness"] = round(M.roughness(states, self.obs_std), 6)
+        data_states = self.real[..., : self.obs_dim]
+        part.metrics["data_roughness"] = round(M.roughness(data_states, self.obs_std), 6)
+        if not len(reference):
+            part.notes["in_distribution"] = (
+                f"skipped: each of the {train_episodes} training episodes holds an evaluated"
+                " start state, so no episode is left to compare against (fewer --samples, or"
+                " a dataset of more episodes, gives one)"
+            )
+            return part
+        k, m, h = self.segments.shape[:3]
+        generated = self.segments.reshape(k * m, h, -1)
+        scores = M.in_distribution(
+            generated, self.real, reference, seg_std, self.obs_dim, self.config.stride
+        )
+        part.metrics.update({key: round(v, 6) for key, v in scores.items()})
+        return part
 
 
 def _reference(
@@ -237,142 +291,127 @@ def _executed_segments(results: list[Rollouts], horizon: int) -> np.ndarray:
     return np.concatenate(parts) if parts else np.zeros((0, horizon, 0))
 
 
-def _modes(
+def mode_scores(
     view: DatasetView,
-    mode: np.ndarray,
-    names: tuple[str, ...],
+    labels: EvalLabels,
     feats: np.ndarray,
-    skill_of: np.ndarray,
+    skills: int,
     seg: Segments,
     config: EvalConfig,
-    obs_std: np.ndarray,
-    out: dict[str, float],
-    per_skill: list[dict[str, Any]],
-    notes: dict[str, Any],
-) -> None:
-    """Evaluation only: the scripted strategy each skill's segments follow (k-NN on real ones)."""
-    ep = view.episodes
+) -> Part:
+    """Evaluation only: the scripted strategy each skill's plans follow, judged by a 5-NN
+    on real segments labelled with it. ``feats``: the plans' features, skill-major."""
+    ep, mode, names = view.episodes, labels.mode, labels.names
+    n_modes = len(names) or int(mode.max()) + 1
     if config.starts == "initial":
-        first = np.isin(seg.starts, ep.episode_starts)
-        idx = np.flatnonzero(first)
+        idx = np.flatnonzero(np.isin(seg.starts, ep.episode_starts))
     else:
         idx = np.random.default_rng(config.seed).permutation(len(seg.starts))[:20000]
     real = seg.gather(idx)
-    real_feats = M.displacement_features(real[..., : ep.obs_dim], obs_std, config.stride)
+    real_feats = M.displacement_features(
+        real[..., : ep.obs_dim], ep.observations.std(axis=0), config.stride
+    )
     predicted = M.knn_predict(real_feats, mode[seg.starts[idx]], feats)
+    per_start = predicted.reshape(skills, -1)  # (K, M): the strategy of each plan
+    part = Part()
     covered = set()
-    for i, info in enumerate(per_skill):
-        mine = predicted[skill_of == i]
-        counts = np.bincount(mine, minlength=len(names) or int(mode.max()) + 1)
+    for mine in per_start:
+        counts = np.bincount(mine, minlength=n_modes)
         best = int(counts.argmax())
         purity = float(counts[best] / max(len(mine), 1))
-        info.update({"mode": names[best] if names else best, "mode_purity": round(purity, 4)})
+        part.per_skill.append(
+            {"mode": names[best] if names else best, "mode_purity": round(purity, 4)}
+        )
         if purity >= 0.5:
             covered.add(best)
-    n_modes = len(names) or int(mode.max()) + 1
-    out["mode_coverage"] = round(len(covered) / n_modes, 6)
     # the same question asked at each start state: how many strategies do the K skills
     # between them follow from here (a skill may follow different ones from different states)
-    per_start = predicted.reshape(len(per_skill), -1)
     distinct = [len(set(per_start[:, j].tolist())) for j in range(per_start.shape[1])]
-    out["mode_coverage_per_start"] = round(
-        float(np.mean(distinct)) / min(n_modes, len(per_skill)), 6
-    )
-    out["mode_purity"] = round(float(np.mean([p["mode_purity"] for p in per_skill])), 6)
-    notes["modes"] = (
+    part.metrics = {
+        "mode_coverage": round(len(covered) / n_modes, 6),
+        "mode_coverage_per_start": round(
+            float(np.mean(distinct)) / min(n_modes, len(per_start)), 6
+        ),
+        "mode_purity": round(float(np.mean([p["mode_purity"] for p in part.per_skill])), 6),
+    }
+    part.notes["modes"] = (
         "judged by a 5-NN classifier on real segments labelled with infos/mode (evaluation"
         " only); mode_coverage: strategies some skill follows from at least half the start"
         " states; mode_coverage_per_start: distinct strategies the skills follow from one"
         " start state, averaged, over min(K, strategies)"
     )
+    return part
 
 
-def _rollouts(
-    skills: Behaviour,
-    view: DatasetView,
-    starts: np.ndarray,
-    config: EvalConfig,
-    labels: Any,
-    out: dict[str, float],
-    per_skill: list[dict[str, Any]],
-    notes: dict[str, Any],
-) -> list[Rollouts]:
+def rollout_scores(
+    view: DatasetView, results: list[Rollouts], labels: EvalLabels | None, config: EvalConfig
+) -> Part:
+    """Closed-loop scores: returns and scores (locomotion) or success and coverage (Push),
+    and, with labels, the strategy each skill's episodes follow."""
     assert view.env_id is not None
-    results = []
-    for i in range(len(per_skill)):
-        r = rollout(
-            skills,
-            i,
-            view.env_id,
-            starts,
-            max_steps=config.max_steps,
-            seed=config.seed,
-            replan_every=config.replan_every,
-        )
-        results.append(r)
     if locomotion_name(view.env_id) is not None:
-        _locomotion(view.env_id, results, config, out, per_skill, notes)
+        part = locomotion_scores(view.env_id, results, config)
         if labels is not None:
-            _behaviour_of_rollouts(view, labels, results, per_skill)
-        return results
-    for info, r in zip(per_skill, results, strict=True):
-        info.update(
-            {
-                "success": round(float(r.success.mean()), 4),
-                "return": round(float(r.returns.mean()), 4),
-                "final_coverage": round(
-                    float(np.mean([f.get("coverage", np.nan) for f in r.final_info])), 4
-                ),
-            }
-        )
-    out["success_rate"] = round(float(np.mean([r.success.mean() for r in results])), 6)
-    out["return_mean"] = round(float(np.mean([r.returns.mean() for r in results])), 6)
+            part.add(Part(per_skill=_behaviour_of_rollouts(view, labels, results)))
+        return part
+    part = Part(per_skill=[
+        {
+            "success": round(float(r.success.mean()), 4),
+            "return": round(float(r.returns.mean()), 4),
+            "final_coverage": round(
+                float(np.mean([f.get("coverage", np.nan) for f in r.final_info])), 4
+            ),
+        }
+        for r in results
+    ])  # fmt: skip
+    part.metrics["success_rate"] = round(float(np.mean([r.success.mean() for r in results])), 6)
+    part.metrics["return_mean"] = round(float(np.mean([r.returns.mean() for r in results])), 6)
     cov = [float(f["coverage"]) for r in results for f in r.final_info if "coverage" in f]
     if cov:
-        out["final_coverage_mean"] = round(float(np.mean(cov)), 6)
-    if (
-        labels is not None
-    ):  # closed-loop strategy: nearest mode centroid of the episode's net displacement
-        ep = view.episodes
-        disp = ep.observations[ep.episode_ends - 1] - ep.observations[ep.episode_starts]
-        ep_mode = labels.mode[ep.episode_starts]
-        scale = ep.observations.std(axis=0) + 1e-8
-        centroids = np.stack([disp[ep_mode == j].mean(0) for j in np.unique(ep_mode)]) / scale
-        covered = set()
-        for i, r in enumerate(results):
-            final = r.observations[np.arange(len(r.lengths)), r.lengths] - r.observations[:, 0]
-            assigned = np.argmin(
-                (((final / scale)[:, None, :] - centroids[None]) ** 2).sum(-1), axis=1
-            )
-            counts = np.bincount(assigned, minlength=len(centroids))
-            best = int(counts.argmax())
-            purity = counts[best] / len(assigned)
-            per_skill[i]["rollout_mode"] = labels.names[best] if labels.names else best
-            per_skill[i]["rollout_mode_purity"] = round(float(purity), 4)
-            if purity >= 0.5:
-                covered.add(best)
-        out["rollout_mode_coverage"] = round(len(covered) / len(centroids), 6)
-    return results
+        part.metrics["final_coverage_mean"] = round(float(np.mean(cov)), 6)
+    if labels is not None:
+        part.add(_strategy_of_rollouts(view, labels, results))
+    return part
 
 
-def _locomotion(
-    env_id: str,
-    results: list[Rollouts],
-    config: EvalConfig,
-    out: dict[str, float],
-    per_skill: list[dict[str, Any]],
-    notes: dict[str, Any],
-) -> None:
+def _strategy_of_rollouts(view: DatasetView, labels: EvalLabels, results: list[Rollouts]) -> Part:
+    """Evaluation only: each skill's closed-loop strategy, the labelled strategy whose
+    episodes' mean net displacement is nearest its episodes'."""
+    ep = view.episodes
+    disp = ep.observations[ep.episode_ends - 1] - ep.observations[ep.episode_starts]
+    ep_mode = labels.mode[ep.episode_starts]
+    scale = ep.observations.std(axis=0) + 1e-8
+    centroids = np.stack([disp[ep_mode == j].mean(0) for j in np.unique(ep_mode)]) / scale
+    part = Part()
+    covered = set()
+    for r in results:
+        final = r.observations[np.arange(len(r.lengths)), r.lengths] - r.observations[:, 0]
+        assigned = np.argmin((((final / scale)[:, None, :] - centroids[None]) ** 2).sum(-1), axis=1)
+        counts = np.bincount(assigned, minlength=len(centroids))
+        best = int(counts.argmax())
+        purity = counts[best] / len(assigned)
+        part.per_skill.append({
+            "rollout_mode": labels.names[best] if labels.names else best,
+            "rollout_mode_purity": round(float(purity), 4),
+        })  # fmt: skip
+        if purity >= 0.5:
+            covered.add(best)
+    part.metrics["rollout_mode_coverage"] = round(len(covered) / len(centroids), 6)
+    return part
+
+
+def locomotion_scores(env_id: str, results: list[Rollouts], config: EvalConfig) -> Part:
     """Returns and D4RL normalised scores per skill (mean and standard error over episodes),
     and diversity of the closed-loop episodes in the torso-path space."""
 
     def se(v: np.ndarray) -> float:
         return float(v.std(ddof=1) / np.sqrt(len(v))) if len(v) > 1 else 0.0
 
-    for info, r in zip(per_skill, results, strict=True):
+    part = Part()
+    for r in results:
         score = normalized_score(env_id, r.returns)
         last = r.observations[np.arange(len(r.lengths)), r.lengths]  # obs[1]: torso angle
-        info.update(
+        part.per_skill.append(
             {
                 "return": round(float(r.returns.mean()), 2),
                 "return_se": round(se(r.returns), 2),
@@ -385,9 +424,10 @@ def _locomotion(
             }
         )
     returns = np.concatenate([r.returns for r in results])
+    out = part.metrics
     out["return_mean"] = round(float(returns.mean()), 4)
     out["normalized_score_mean"] = round(float(normalized_score(env_id, returns).mean()), 4)
-    out["normalized_score_min_skill"] = min(p["normalized_score"] for p in per_skill)
+    out["normalized_score_min_skill"] = min(p["normalized_score"] for p in part.per_skill)
     # one shared length, so every episode has the same feature: the shortest episode's
     steps = int(min(r.observations.shape[1] for r in results))
     every = max(1, (steps - 1) // 20)
@@ -396,19 +436,21 @@ def _locomotion(
     skill_of = np.concatenate([np.full(len(p), i) for i, p in enumerate(paths)])
     rng = np.random.default_rng(config.seed)
     if len(feats) > 1:
-        _with_ci("rollout_diversity", [M.diversity(feats, rng) for _ in range(config.repeats)], out)
+        out.update(
+            mean_ci("rollout_diversity", [M.diversity(feats, rng) for _ in range(config.repeats)])
+        )
         if min(len(p) for p in paths) > 1:
             values = [M.multimodality(feats, skill_of, rng) for _ in range(config.repeats)]
-            _with_ci("rollout_multimodality", values, out)
-    final_x = [float(p[:, -1, 0].mean()) for p in paths]
-    for info, x in zip(per_skill, final_x, strict=True):
-        info["distance"] = round(x, 2)
-    notes["rollout_feature_space"] = TORSO_PATH.format(every=every)
+            out.update(mean_ci("rollout_multimodality", values))
+    for info, path in zip(part.per_skill, paths, strict=True):
+        info["distance"] = round(float(path[:, -1, 0].mean()), 2)
+    part.notes["rollout_feature_space"] = TORSO_PATH.format(every=every)
+    return part
 
 
 def _behaviour_of_rollouts(
-    view: DatasetView, labels: Any, results: list[Rollouts], per_skill: list[dict[str, Any]]
-) -> None:
+    view: DatasetView, labels: EvalLabels, results: list[Rollouts]
+) -> list[dict[str, Any]]:
     """Evaluation only: the labelled behaviour whose mean forward velocity is nearest each
     skill's closed-loop episodes' (the built-in mixtures' behaviours differ by speed)."""
     assert view.env_id is not None
@@ -416,12 +458,14 @@ def _behaviour_of_rollouts(
     ep = view.episodes
     modes = np.unique(labels.mode)
     speeds = np.array([ep.observations[labels.mode == j, index].mean() for j in modes])
-    for info, r in zip(per_skill, results, strict=True):
+    out = []
+    for r in results:
         moving = np.arange(r.observations.shape[1] - 1)[None, :] < r.lengths[:, None]
         speed = float(r.observations[:, :-1, index][moving].mean())
         best = int(modes[np.argmin(np.abs(speeds - speed))])
-        info["rollout_mode"] = labels.names[best] if labels.names else best
-        info["speed"] = round(speed, 3)
+        out.append({"rollout_mode": labels.names[best] if labels.names else best,
+                    "speed": round(speed, 3)})  # fmt: skip
+    return out
 
 
 def export(
@@ -456,7 +500,7 @@ def _write_export(
                 "skills": skills_ref,
                 "dataset": dataset_ref,
                 "units": "raw",
-                "starts": evaluation.notes["starts"],
+                "starts": evaluation.starts_from,
             }
         )
         if evaluation.rollouts:

@@ -72,11 +72,15 @@ class PriorConfig(Config):
             problem = unet_problem(self.channels, self.dim_mults, self.horizon)
             if problem:
                 raise ValueError(problem)
-            if self.sample_steps > self.diffusion_steps:
-                raise ValueError(
-                    f"sample_steps ({self.sample_steps}) cannot exceed diffusion_steps "
-                    f"({self.diffusion_steps})"
-                )
+        return self
+
+    @model_validator(mode="after")
+    def _sensible(self) -> PriorConfig:
+        if self.model == "diffusion" and self.sample_steps > self.diffusion_steps:
+            raise ValueError(
+                f"sample_steps ({self.sample_steps}) cannot exceed diffusion_steps "
+                f"({self.diffusion_steps})"
+            )
         return self
 
 

@@ -56,18 +56,24 @@ def publish_evaluation(
     contract's HDF5 of the generated behaviour)."""
     result = evaluate(store, skills, config, metrics)
     if export_to is not None:
-        export(export_to, result, skills.ref, result.notes["dataset"], record_of(skills).obs_dim)
+        export(export_to, result, skills.ref, result.dataset, record_of(skills).obs_dim)
     with store.draft("evaluation", skills.manifest.name) as draft:
         skills_figure(
             draft.dir / "skills.png",
             result.segments,
-            env_id=result.notes.get("env") or skills.manifest.info.get("env"),
+            env_id=result.env_id or skills.manifest.info.get("env"),
             rollouts=result.rollouts or None,
             labels=[_label(p) for p in result.per_skill],
-            title=f"{skills.ref}: {result.notes['starts']}",
+            title=f"{skills.ref}: {result.starts_from}",
         )
         _clips(draft.dir, result, config.clip_steps)
-        report = {"metrics": result.metrics, "per_skill": result.per_skill, "notes": result.notes}
+        context = context_of(result)
+        report = {
+            "metrics": result.metrics,
+            "per_skill": result.per_skill,
+            "notes": result.notes,
+            **context,
+        }
         _write_json(draft.dir / "report.json", report)
         draft.config = {
             **config.model_dump(mode="json"),
@@ -76,9 +82,14 @@ def publish_evaluation(
         }
         draft.parents = [skills.as_parent("skills")]
         draft.metrics = result.metrics
-        draft.info = {"per_skill": result.per_skill, **result.notes}
+        draft.info = {"per_skill": result.per_skill, **context, **result.notes}
     assert draft.artifact is not None
     return draft.artifact, result
+
+
+def context_of(result: Evaluation) -> dict[str, str | None]:
+    """Where an evaluation's numbers come from: its dataset, simulator and start states."""
+    return {"dataset": result.dataset, "env": result.env_id, "starts": result.starts_from}
 
 
 @dataclass(frozen=True)
@@ -99,10 +110,7 @@ def publish_comparison(
         evaluation, result = publish_evaluation(store, skills, config, metrics)
         evaluations.append(evaluation)
         results.append((skills, result.metrics))
-        segments[skills.ref] = (
-            result.segments,
-            result.notes.get("env") or skills.manifest.info.get("env"),
-        )
+        segments[skills.ref] = (result.segments, result.env_id or skills.manifest.info.get("env"))
     groups = compare(results)
     name = "-".join(sorted({g.dataset for g in groups}))
     with store.draft("comparison", name) as draft:
@@ -126,7 +134,7 @@ def publish_comparison(
 
 def _clips(folder: Path, result: Evaluation, steps: int) -> None:
     """Locomotion: a rendered GIF of each skill's first closed-loop episode (every 4th step)."""
-    env = result.notes.get("env")
+    env = result.env_id
     if not steps or not result.rollouts or env is None or locomotion_name(env) is None:
         return
     for i, r in enumerate(result.rollouts):

@@ -155,6 +155,10 @@ class SkillConfig(Config):
         problem = unet_problem(self.channels, self.dim_mults)
         if problem:
             raise ValueError(problem)
+        return self
+
+    @model_validator(mode="after")
+    def _sensible(self) -> SkillConfig:
         if self.noise_low > self.noise_high:
             raise ValueError(
                 f"noise_low ({self.noise_low}) cannot exceed noise_high ({self.noise_high})"
@@ -172,6 +176,9 @@ class SkillsRecord(SkillConfig):
     prior: str
     dataset: str
     skill_encoding: Literal["one-hot"] = "one-hot"
+
+    def _sensible(self) -> SkillsRecord:  # what an artifact holds, it was trained with
+        return self
 
 
 # What a skills manifest without the key was trained with: the key did not exist yet.
@@ -196,6 +203,9 @@ class PriorRecord(PriorConfig):
     act_dim: int = Field(gt=0)
     dataset: str
     val_episodes: list[int] = Field(default_factory=list)
+
+    def _sensible(self) -> PriorRecord:  # what an artifact holds, it was trained with
+        return self
 
 
 def prior_record(config: dict[str, Any]) -> PriorRecord:

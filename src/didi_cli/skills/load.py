@@ -32,11 +32,8 @@ def build_prior(obs_dim: int, act_dim: int, config: PriorConfig) -> Prior:
 
 def load_prior(artifact: Artifact) -> Prior:
     """A prior (diffusion or VAE) from its artifact."""
-    record = prior_record(artifact.manifest.config)
-    config = PriorConfig.model_validate(
-        {k: v for k, v in record.model_dump().items() if k in PriorConfig.model_fields}
-    )
-    model = build_prior(record.obs_dim, record.act_dim, config)
+    record = prior_record(artifact.manifest.config)  # a PriorConfig, with shapes and lineage
+    model = build_prior(record.obs_dim, record.act_dim, record)
     load_into(model, artifact.file(MODEL_FILE))
     return model.eval()
 
