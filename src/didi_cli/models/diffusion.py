@@ -18,7 +18,7 @@ and on this one they leave its skills alike (same round).
 from __future__ import annotations
 
 import math
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 import torch
 from pydantic import Field, model_validator
@@ -56,6 +56,10 @@ class PriorConfig(Config):
     kl_weight: float = Field(default=0.05, ge=0.0)  # a decoder variance of 0.025 per element
     seed: int = 0
 
+    # settings that can run but make no sense are refused; a record of a trained artifact
+    # loads whatever it holds
+    sense_checked: ClassVar[bool] = True
+
     @model_validator(mode="before")
     @classmethod
     def _default_sample_steps(cls, data: Any) -> Any:
@@ -76,7 +80,11 @@ class PriorConfig(Config):
 
     @model_validator(mode="after")
     def _sensible(self) -> PriorConfig:
-        if self.model == "diffusion" and self.sample_steps > self.diffusion_steps:
+        if (
+            self.sense_checked
+            and self.model == "diffusion"
+            and self.sample_steps > self.diffusion_steps
+        ):
             raise ValueError(
                 f"sample_steps ({self.sample_steps}) cannot exceed diffusion_steps "
                 f"({self.diffusion_steps})"

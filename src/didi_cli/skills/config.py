@@ -10,7 +10,7 @@ old artifacts load as they were trained.
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 from pydantic import Field, model_validator
 
@@ -150,6 +150,10 @@ class SkillConfig(Config):
     )
     seed: int = Field(default=0, description="random seed")
 
+    # settings that can run but make no sense are refused; a record of a trained artifact
+    # loads whatever it holds
+    sense_checked: ClassVar[bool] = True
+
     @model_validator(mode="after")
     def _buildable(self) -> SkillConfig:
         problem = unet_problem(self.channels, self.dim_mults)
@@ -159,7 +163,7 @@ class SkillConfig(Config):
 
     @model_validator(mode="after")
     def _sensible(self) -> SkillConfig:
-        if self.noise_low > self.noise_high:
+        if self.sense_checked and self.noise_low > self.noise_high:
             raise ValueError(
                 f"noise_low ({self.noise_low}) cannot exceed noise_high ({self.noise_high})"
             )
@@ -177,8 +181,7 @@ class SkillsRecord(SkillConfig):
     dataset: str
     skill_encoding: Literal["one-hot"] = "one-hot"
 
-    def _sensible(self) -> SkillsRecord:  # what an artifact holds, it was trained with
-        return self
+    sense_checked: ClassVar[bool] = False  # what an artifact holds, it was trained with
 
 
 # What a skills manifest without the key was trained with: the key did not exist yet.
@@ -204,8 +207,7 @@ class PriorRecord(PriorConfig):
     dataset: str
     val_episodes: list[int] = Field(default_factory=list)
 
-    def _sensible(self) -> PriorRecord:  # what an artifact holds, it was trained with
-        return self
+    sense_checked: ClassVar[bool] = False  # what an artifact holds, it was trained with
 
 
 def prior_record(config: dict[str, Any]) -> PriorRecord:
