@@ -7,6 +7,7 @@ turns validation failures into one-line usage errors that list the valid keys.
 
 from __future__ import annotations
 
+import json
 import tomllib
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -131,3 +132,39 @@ def usage_error_from(exc: ValidationError, model: type[BaseModel]) -> UsageError
     if not key:  # a rule across several keys
         return UsageError(f"config: {message}", hint="change one of the keys it names")
     return UsageError(f"config key '{key}': {message}", hint=f"valid keys are: {valid}")
+
+
+def as_toml(model: type[BaseModel]) -> str:
+    """Every key of ``model`` with its default, a comment of help above it, in the TOML that
+    ``--config`` reads (a nested config becomes a table; a key without a default value is
+    shown commented out)."""
+    lines: list[str] = []
+    tables: list[str] = []
+    for key, field in model.model_fields.items():
+        annotation = field.annotation
+        if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+            tables += ["", f"[{key}]", *as_toml(annotation).splitlines()]
+            continue
+        lines.append(f"# {field.description or key}")
+        default = field.get_default(call_default_factory=True)
+        lines.append(f"# {key} = (unset)" if default is None else f"{key} = {toml_value(default)}")
+    return "\n".join([*lines, *tables]) + "\n"
+
+
+def toml_value(value: Any) -> str:
+    """A value as an inline TOML literal."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int | float):
+        return repr(value)
+    if isinstance(value, str):
+        return json.dumps(value)  # a TOML basic string takes JSON's escapes
+    if isinstance(value, BaseModel):
+        return toml_value(value.model_dump(mode="json"))
+    if isinstance(value, dict):
+        return (
+            "{ " + ", ".join(f"{json.dumps(k)} = {toml_value(v)}" for k, v in value.items()) + " }"
+        )
+    if isinstance(value, tuple | list):
+        return "[" + ", ".join(toml_value(v) for v in value) + "]"
+    raise TypeError(f"no TOML literal for {type(value).__name__}")

@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import typer
+from pydantic import BaseModel
 from rich.console import Console
 from rich.progress import (
     BarColumn,
@@ -58,6 +59,26 @@ FreshOpt = Annotated[
 NameOpt = Annotated[
     str | None, typer.Option("--name", help="Artifact name (default: the input's name).")
 ]
+
+
+def show_config_option(model: Callable[[], type[BaseModel]]) -> Any:
+    """``--show-config``: prints every key of the command's config with its default and a
+    line of help, as ``--config`` reads it, and exits (``model`` is imported only then)."""
+
+    def show(value: bool) -> None:
+        if value:
+            from didi_cli.config import as_toml
+
+            typer.echo(as_toml(model()), nl=False)
+            raise typer.Exit()
+
+    return typer.Option(
+        "--show-config",
+        is_eager=True,
+        callback=show,
+        help="Print every config key with its default and help (TOML, as --config reads it).",
+    )
+
 
 stderr = Console(stderr=True, highlight=False)
 stdout = Console(highlight=False)

@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
 import typer
+from pydantic import BaseModel
 from rich.table import Table
 
 from didi_cli import config as cfg
@@ -19,12 +20,19 @@ from didi_cli.cli.common import (
     emit_json,
     open_store,
     resolve,
+    show_config_option,
     stdout,
 )
 from didi_cli.errors import UsageError
 
 if TYPE_CHECKING:  # torch loads only when a command runs, not for --help
     from didi_cli.report.publish import Comparison
+
+
+def _eval_config() -> type[BaseModel]:
+    from didi_cli.eval.evaluate import EvalConfig
+
+    return EvalConfig
 
 
 def evaluate(
@@ -52,6 +60,7 @@ def evaluate(
     config: ConfigOpt = None,
     set_: SetOpt = None,
     store: StoreOpt = None,
+    show_config: Annotated[bool, show_config_option(_eval_config)] = False,
     json_: JsonOpt = False,
 ) -> None:
     """Measure skills: diversity, discriminability, in-distribution score, rollouts; draw them."""

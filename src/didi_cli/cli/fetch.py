@@ -27,6 +27,22 @@ from didi_cli.errors import UsageError
 from didi_cli.store import Store, default_root
 
 
+def _show_config(value: bool) -> None:
+    """fetch-data's keys: an import's, and (commented out) each generator's."""
+    if not value:
+        return
+    from didi_cli.config import as_toml
+    from didi_cli.data.fetch import ImportConfig
+    from didi_cli.data.generators import GENERATORS
+
+    parts = ["# importing or downloading (--from, or a dataset with a url)", as_toml(ImportConfig)]
+    for generator, (model, _) in GENERATORS.items():
+        body = "\n".join(f"# {line}" for line in as_toml(model).splitlines())
+        parts += [f"# a dataset made by the {generator} generator", body + "\n"]
+    typer.echo("\n".join(parts), nl=False)
+    raise typer.Exit()
+
+
 def fetch_data(
     name: Annotated[
         str | None, typer.Argument(help="Dataset name from datasets.toml (see --list).")
@@ -53,6 +69,15 @@ def fetch_data(
     config: ConfigOpt = None,
     set_: SetOpt = None,
     store: StoreOpt = None,
+    show_config: Annotated[
+        bool,
+        typer.Option(
+            "--show-config",
+            is_eager=True,
+            callback=_show_config,
+            help="Print every config key with its default and help (TOML, as --config reads it).",
+        ),
+    ] = False,
     json_: JsonOpt = False,
 ) -> None:
     """Fetch a dataset (download, import or generate) into the store as dataset/NAME."""

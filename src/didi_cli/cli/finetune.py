@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Annotated
 
 import typer
+from pydantic import BaseModel
 from rich.table import Table
 
 from didi_cli import config as cfg
@@ -17,8 +18,15 @@ from didi_cli.cli.common import (
     emit_json,
     open_store,
     resolve,
+    show_config_option,
     stdout,
 )
+
+
+def _finetune_config() -> type[BaseModel]:
+    from didi_cli.finetune.search import FinetuneConfig
+
+    return FinetuneConfig
 
 
 def finetune(
@@ -38,6 +46,7 @@ def finetune(
     config: ConfigOpt = None,
     set_: SetOpt = None,
     store: StoreOpt = None,
+    show_config: Annotated[bool, show_config_option(_finetune_config)] = False,
     json_: JsonOpt = False,
 ) -> None:
     """Tune only z (policy frozen), or a whole policy, on tasks with obstacles; report success."""

@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Annotated
 
 import typer
+from pydantic import BaseModel
 from rich.table import Table
 
 from didi_cli import config as cfg
@@ -17,6 +18,7 @@ from didi_cli.cli.common import (
     emit_json,
     open_store,
     resolve,
+    show_config_option,
     stderr,
     stdout,
 )
@@ -25,6 +27,12 @@ SkillsArg = Annotated[str, typer.Argument(help="Skills reference (or - for stdin
 EpisodesOpt = Annotated[
     int | None, typer.Option("--episodes", help="Episodes, one per start state.")
 ]
+
+
+def _stitch_config() -> type[BaseModel]:
+    from didi_cli.eval.stitch import StitchConfig
+
+    return StitchConfig
 
 
 def stitch(
@@ -37,6 +45,7 @@ def stitch(
     config: ConfigOpt = None,
     set_: SetOpt = None,
     store: StoreOpt = None,
+    show_config: Annotated[bool, show_config_option(_stitch_config)] = False,
     json_: JsonOpt = False,
 ) -> None:
     """Switch skills mid-episode on a schedule; check each stretch against its skill."""
@@ -81,6 +90,12 @@ def stitch(
     stdout.print(f"figure: {files.get('stitch.png')}\nreport: {published.ref}")
 
 
+def _interpolate_config() -> type[BaseModel]:
+    from didi_cli.eval.interpolate import InterpolateConfig
+
+    return InterpolateConfig
+
+
 def interpolate(
     skills: SkillsArg,
     from_: Annotated[int, typer.Option("--from", help="Skill A (alpha 0).")],
@@ -91,6 +106,7 @@ def interpolate(
     config: ConfigOpt = None,
     set_: SetOpt = None,
     store: StoreOpt = None,
+    show_config: Annotated[bool, show_config_option(_interpolate_config)] = False,
     json_: JsonOpt = False,
 ) -> None:
     """Blend two skills, z = (1 - alpha) z_A + alpha z_B; does the outcome move from A's to B's?"""

@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Annotated
 
 import typer
+from pydantic import BaseModel
 
 from didi_cli import config as cfg
 from didi_cli.cli.common import (
@@ -21,6 +22,7 @@ from didi_cli.cli.common import (
     emit_json,
     open_store,
     resolve,
+    show_config_option,
     stdout,
     training_bar,
 )
@@ -41,6 +43,12 @@ def _report(artifact: Artifact, json_: bool) -> None:
     stdout.print(f"{artifact.ref}  {artifact.path}\n{metrics}")
 
 
+def _prior_config() -> type[BaseModel]:
+    from didi_cli.models.diffusion import PriorConfig
+
+    return PriorConfig
+
+
 def train_prior(
     dataset: Annotated[str, typer.Option("--dataset", help="Dataset reference (or - for stdin).")],
     name: NameOpt = None,
@@ -52,6 +60,7 @@ def train_prior(
     resume: ResumeOpt = False,
     fresh: FreshOpt = False,
     store: StoreOpt = None,
+    show_config: Annotated[bool, show_config_option(_prior_config)] = False,
     json_: JsonOpt = False,
 ) -> None:
     """Train the diffusion prior on dataset segments (publishes prior/NAME); --set model=vae
@@ -74,6 +83,12 @@ def train_prior(
     _report(artifact, json_)
 
 
+def _skills_config() -> type[BaseModel]:
+    from didi_cli.skills.config import SkillConfig
+
+    return SkillConfig
+
+
 def train_skills(
     prior: Annotated[str, typer.Option("--prior", help="Prior reference (or - for stdin).")],
     skills: Annotated[int | None, typer.Option("--skills", help="Number of skills K.")] = None,
@@ -86,6 +101,7 @@ def train_skills(
     resume: ResumeOpt = False,
     fresh: FreshOpt = False,
     store: StoreOpt = None,
+    show_config: Annotated[bool, show_config_option(_skills_config)] = False,
     json_: JsonOpt = False,
 ) -> None:
     """Train K diverse skills against a frozen prior (publishes skills/NAME); --set method=

@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from pydantic import Field
 
 from didi_cli import config as cfg
 from didi_cli.data.download import Progress, download
@@ -28,9 +29,13 @@ Log = Callable[[str], None]
 class ImportConfig(cfg.Config):
     """Options of an import or download (``--set`` keys)."""
 
-    format: str | None = None
-    env: str | None = None
-    member: str | None = None
+    format: str | None = Field(
+        default=None, description="d4rl, minari or zarr (default: detected from the file)"
+    )
+    env: str | None = Field(default=None, description="the simulator the data comes from")
+    member: str | None = Field(
+        default=None, description="zarr: the store's folder inside a directory or archive"
+    )
 
 
 @dataclass(frozen=True)

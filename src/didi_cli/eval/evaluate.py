@@ -32,17 +32,28 @@ METRICS = ("diversity", "multimodality", "discriminability", "in_distribution", 
 
 
 class EvalConfig(Config):
-    samples: int = Field(default=64, gt=1)
-    starts: Literal["initial", "any"] = "initial"
-    stride: int = Field(default=4, gt=0)
-    episodes: int = Field(default=4, ge=0)
-    # a planner (method=diffuser) takes seconds per action: no rollouts unless asked
-    planner_episodes: int = Field(default=0, ge=0)
-    max_steps: int | None = Field(default=None, gt=0)
-    repeats: int = Field(default=20, gt=0)
-    replan_every: int = Field(default=1, gt=0)  # actions executed per plan (1: the first only)
-    clip_steps: int = Field(default=400, ge=0)  # locomotion: a GIF of each skill's first episode
-    seed: int = 0
+    """Settings of ``didi evaluate`` (``--set`` keys)."""
+
+    samples: int = Field(default=64, gt=1, description="start states M the plans start from")
+    starts: Literal["initial", "any"] = Field(
+        default="initial", description="start states: episodes' first states, or any state"
+    )
+    stride: int = Field(default=4, gt=0, description="every how many steps the features read")
+    episodes: int = Field(default=4, ge=0, description="closed-loop episodes per skill")
+    planner_episodes: int = Field(
+        default=0, ge=0, description="closed-loop episodes per skill of a (slow) planner"
+    )
+    max_steps: int | None = Field(
+        default=None, gt=0, description="closed-loop episode length (default: the env's)"
+    )
+    repeats: int = Field(default=20, gt=0, description="repeated draws of each diversity score")
+    replan_every: int = Field(
+        default=1, gt=0, description="actions executed per plan (1: the first only)"
+    )
+    clip_steps: int = Field(
+        default=400, ge=0, description="locomotion: steps in each skill's GIF (0: none)"
+    )
+    seed: int = Field(default=0, description="random seed")
 
 
 @dataclass

@@ -27,11 +27,19 @@ from didi_cli.store import Artifact, Store
 
 
 class InterpolateConfig(Config):
-    episodes: int = Field(default=8, gt=0)  # start states, one episode per alpha each
-    starts: Literal["initial", "any"] = "initial"
-    max_steps: int | None = Field(default=None, gt=0)
-    replan_every: int = Field(default=1, gt=0)  # actions executed per plan (1: the first only)
-    seed: int = 0
+    """Settings of ``didi interpolate`` (``--set`` keys)."""
+
+    episodes: int = Field(default=8, gt=0, description="start states, one episode per alpha each")
+    starts: Literal["initial", "any"] = Field(
+        default="initial", description="start states: episodes' first states, or any state"
+    )
+    max_steps: int | None = Field(
+        default=None, gt=0, description="episode length (default: the env's)"
+    )
+    replan_every: int = Field(
+        default=1, gt=0, description="actions executed per plan (1: the first only)"
+    )
+    seed: int = Field(default=0, description="random seed")
 
 
 @dataclass

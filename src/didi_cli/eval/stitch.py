@@ -32,14 +32,26 @@ from didi_cli.store import Artifact, Store
 
 
 class StitchConfig(Config):
-    episodes: int = Field(default=16, gt=0)  # stitched episodes, one per start state (4 was noisy)
-    reference_episodes: int = Field(default=16, gt=1)  # stand-alone rollouts per skill
-    starts: Literal["initial", "any"] = "initial"
-    stride: int = Field(default=4, gt=0)
-    stuck_steps: int = Field(default=20, gt=1)
-    stuck_fraction: float = Field(default=0.05, ge=0.0)
-    replan_every: int = Field(default=1, gt=0)  # actions executed per plan (1: the first only)
-    seed: int = 0
+    """Settings of ``didi stitch`` (``--set`` keys)."""
+
+    episodes: int = Field(default=16, gt=0, description="stitched episodes, one per start state")
+    reference_episodes: int = Field(
+        default=16, gt=1, description="stand-alone episodes per skill the stretches are judged by"
+    )
+    starts: Literal["initial", "any"] = Field(
+        default="initial", description="start states: episodes' first states, or any state"
+    )
+    stride: int = Field(default=4, gt=0, description="every how many steps the features read")
+    stuck_steps: int = Field(
+        default=20, gt=1, description="steps of too little motion that count as a breakdown"
+    )
+    stuck_fraction: float = Field(
+        default=0.05, ge=0.0, description="too little: this share of the data's typical motion"
+    )
+    replan_every: int = Field(
+        default=1, gt=0, description="actions executed per plan (1: the first only)"
+    )
+    seed: int = Field(default=0, description="random seed")
 
 
 @dataclass(frozen=True)

@@ -7,10 +7,8 @@ What is tuned on the z side is a schedule of skill vectors, one per ``z_every`` 
 the episode (``z_every = 0``: one z for the whole episode, as in the paper). The skills
 are places (a skill leads the agent and block to its region and holds them there), so one
 z ends where its skill settles, short of most goals; a switch of z starts the agent again
-(stitching), and a schedule chains the skills' places into a path. On push-t-mix (seed 1,
-the first 50 Push-T tasks, 10 episodes) schedules of 20-step pieces solved 32% against 4%
-for one z (10-step pieces 24%, 40-step 18%, 60-step 16%); with demonstrations 6-14%
-against 2% (results/tuning.md, ninth round).
+(stitching), and a schedule chains the skills' places into a path (the piece lengths
+measured: docs/method.md, ``z_every``).
 
 - z, rl: the K learned skills are tried first (each for the whole episode), then
   schedules of skills at random with Gaussian noise on every entry (z = z_i +
@@ -49,21 +47,41 @@ from didi_cli.skills import Skills
 
 
 class FinetuneConfig(Config):
-    mode: Literal["rl", "il"] = "rl"
-    episodes: int = Field(default=10, gt=0)  # rl: interactions per task
-    demos: int = Field(default=1, gt=0)  # il: demonstrations per task
-    tune: Literal["z", "policy"] = "z"
-    fit_steps: int = Field(default=100, gt=0)  # policy: il, and imitating a success (rl)
-    z_every: int = Field(default=20, ge=0)  # z: steps per piece of the schedule (0: one z)
-    z_fit_steps: int = Field(default=0, ge=0)  # il, z: descent from the best-fitting skills
-    z_learning_rate: float = Field(default=0.05, gt=0.0)
-    z_noise: float = Field(default=0.5, ge=0.0)  # rl, z: the search's spread around a skill
-    policy_learning_rate: float = Field(default=1e-4, gt=0.0)
-    batch_size: int = Field(default=16, gt=0)  # windows per task and step
-    action_noise: float = Field(default=25.0, ge=0.0)  # rl, policy: px, correlated over time
-    noise_correlation: float = Field(default=0.9, ge=0.0, lt=1.0)
-    replan_every: int = Field(default=1, gt=0)  # actions executed per plan (1: the first only)
-    seed: int = 0
+    """Settings of ``didi finetune`` (``--set`` keys)."""
+
+    mode: Literal["rl", "il"] = Field(
+        default="rl", description="rl: a sparse success reward; il: expert demonstrations"
+    )
+    episodes: int = Field(default=10, gt=0, description="rl: interactions per task")
+    demos: int = Field(default=1, gt=0, description="il: demonstrations per task")
+    tune: Literal["z", "policy"] = Field(
+        default="z", description="tune the skill vector z (policy frozen) or a whole policy"
+    )
+    fit_steps: int = Field(
+        default=100, gt=0, description="policy: fitting steps (il, and imitating an rl success)"
+    )
+    z_every: int = Field(
+        default=20, ge=0, description="z: steps per piece of the z schedule (0: one z)"
+    )
+    z_fit_steps: int = Field(
+        default=0, ge=0, description="il, z: descent steps from the best-fitting skills"
+    )
+    z_learning_rate: float = Field(default=0.05, gt=0.0, description="il, z: descent rate")
+    z_noise: float = Field(
+        default=0.5, ge=0.0, description="rl, z: the search's spread around a skill"
+    )
+    policy_learning_rate: float = Field(default=1e-4, gt=0.0, description="policy: Adam rate")
+    batch_size: int = Field(default=16, gt=0, description="windows per task and step")
+    action_noise: float = Field(
+        default=25.0, ge=0.0, description="rl, policy: exploration noise in px"
+    )
+    noise_correlation: float = Field(
+        default=0.9, ge=0.0, lt=1.0, description="rl, policy: the noise's step-to-step correlation"
+    )
+    replan_every: int = Field(
+        default=1, gt=0, description="actions executed per plan (1: the first only)"
+    )
+    seed: int = Field(default=0, description="random seed")
 
 
 @dataclass

@@ -34,27 +34,45 @@ class PriorConfig(Config):
 
     ``model = "vae"`` trains the trajectory VAE of the VAE-DI baselines instead of the
     DDPM; it reads horizon, latent_dim, vae_hidden, kl_weight and the optimiser keys.
+    ``condition = "offsets"`` also gives the denoiser the state through its conditioning
+    vector: a convolutional denoiser that sees the state in row 0 only must copy it to
+    every row, and a block nobody touches drifts in its samples.
     """
 
-    model: Literal["diffusion", "vae"] = "diffusion"
-    horizon: int = Field(default=32, gt=1)
-    channels: int = Field(default=32, gt=0)
-    dim_mults: tuple[int, ...] = (1, 2, 4)
-    diffusion_steps: int = Field(default=100, gt=1)
-    predict: Literal["x0", "epsilon"] = "x0"
-    condition: Literal["inpaint", "offsets"] = "inpaint"  # see the module docstring
-    ema_decay: float = Field(default=0.995, ge=0.0, lt=1.0)
-    batch_size: int = Field(default=128, gt=0)
-    learning_rate: float = Field(default=1e-3, gt=0.0)  # val loss 0.0080 vs 0.0089 at 2e-4
-    steps: int = Field(default=3000, gt=0)
-    val_fraction: float = Field(default=0.1, ge=0.0, lt=1.0)
-    val_every: int = Field(default=500, gt=0)
-    checkpoint_every: int = Field(default=500, gt=0)
-    sample_steps: int = Field(default=20, gt=0)
-    latent_dim: int = Field(default=16, gt=0)
-    vae_hidden: int = Field(default=512, gt=0)
-    kl_weight: float = Field(default=0.05, ge=0.0)  # a decoder variance of 0.025 per element
-    seed: int = 0
+    model: Literal["diffusion", "vae"] = Field(
+        default="diffusion", description="diffusion (DDPM), or vae (the VAE-DI baselines' prior)"
+    )
+    horizon: int = Field(default=32, gt=1, description="segment length H in steps")
+    channels: int = Field(default=32, gt=0, description="denoiser U-Net base width")
+    dim_mults: tuple[int, ...] = Field(
+        default=(1, 2, 4), description="denoiser U-Net width multiplier per level"
+    )
+    diffusion_steps: int = Field(default=100, gt=1, description="noise levels of the schedule")
+    predict: Literal["x0", "epsilon"] = Field(
+        default="x0", description="what the denoiser predicts: the clean segment or the noise"
+    )
+    condition: Literal["inpaint", "offsets"] = Field(
+        default="inpaint",
+        description="state in-painted into row 0, or states diffused as offsets from it",
+    )
+    ema_decay: float = Field(
+        default=0.995, ge=0.0, lt=1.0, description="decay of the weights' moving average"
+    )
+    batch_size: int = Field(default=128, gt=0, description="segments per step")
+    learning_rate: float = Field(default=1e-3, gt=0.0, description="Adam rate")
+    steps: int = Field(default=3000, gt=0, description="training steps")
+    val_fraction: float = Field(
+        default=0.1, ge=0.0, lt=1.0, description="share of episodes held out for validation"
+    )
+    val_every: int = Field(default=500, gt=0, description="steps between validations")
+    checkpoint_every: int = Field(default=500, gt=0, description="steps between checkpoints")
+    sample_steps: int = Field(
+        default=20, gt=0, description="DDIM steps per sample (at most diffusion_steps)"
+    )
+    latent_dim: int = Field(default=16, gt=0, description="vae: latent size")
+    vae_hidden: int = Field(default=512, gt=0, description="vae: hidden width")
+    kl_weight: float = Field(default=0.05, ge=0.0, description="vae: weight of the KL term")
+    seed: int = Field(default=0, description="random seed (also of the validation split)")
 
     # settings that can run but make no sense are refused; a record of a trained artifact
     # loads whatever it holds

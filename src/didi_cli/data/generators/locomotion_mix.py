@@ -32,26 +32,30 @@ F64Array = npt.NDArray[np.float64]
 class LocomotionMixConfig(Config):
     """Settings of the locomotion-mix generator."""
 
-    env: str = "HalfCheetah-v4"
-    # behaviour name -> its speed term: "max" (run as fast as it can) or "speed:C" (m/s)
+    env: str = Field(default="HalfCheetah-v4", description="the Gymnasium MuJoCo env")
     behaviours: dict[str, str] = Field(
         default_factory=lambda: {
             "run": "max",
             "jog": "speed:3",
             "walk": "speed:1",
             "back": "speed:-2",
-        }
+        },
+        description='behaviour name -> "max" (as fast as it can) or "speed:C" (C m/s)',
     )
-    episodes: int = Field(default=160, gt=0)  # in all, balanced over the behaviours
-    episode_steps: int = Field(default=1000, gt=0)
-    action_noise: tuple[float, float] = (0.0, 0.3)  # std drawn per episode from this range
-    search_iterations: int = Field(default=250, ge=0)
-    search_directions: int = Field(default=16, gt=0)
-    search_top: int = Field(default=8, gt=0)
-    search_steps: int = Field(default=300, gt=0)  # episode length while searching
-    step_size: float = Field(default=0.02, gt=0)
-    exploration: float = Field(default=0.03, gt=0)
-    seed: int = 0
+    episodes: int = Field(default=160, gt=0, description="episodes, balanced over behaviours")
+    episode_steps: int = Field(default=1000, gt=0, description="steps per episode")
+    action_noise: tuple[float, float] = Field(
+        default=(0.0, 0.3), description="range the per-episode action noise std is drawn from"
+    )
+    search_iterations: int = Field(
+        default=250, ge=0, description="random-search iterations per behaviour's controller"
+    )
+    search_directions: int = Field(default=16, gt=0, description="search directions per iteration")
+    search_top: int = Field(default=8, gt=0, description="best directions the step follows")
+    search_steps: int = Field(default=300, gt=0, description="episode length while searching")
+    step_size: float = Field(default=0.02, gt=0, description="search step size")
+    exploration: float = Field(default=0.03, gt=0, description="search perturbation size")
+    seed: int = Field(default=0, description="random seed (the same seed, the same arrays)")
 
     @model_validator(mode="after")
     def _check(self) -> Self:

@@ -53,18 +53,32 @@ Range = tuple[float, float]
 class PushMixConfig(Config):
     """Settings of the push-mix generator; distances in workspace pixels, speeds per step."""
 
-    shape: Literal["T", "F", "7"] = "T"
-    episodes: int = Field(default=800, gt=0)
-    seed: int = 0
-    start_jitter: float = Field(default=25.0, ge=0.0, le=60.0)
-    start_gap: Range = (0.0, 40.0)
-    push_distance: Range = (110.0, 150.0)
-    push_speed: Range = (2.0, 3.5)
-    transit_speed: Range = (10.0, 14.0)
-    safe_radius_extra: Range = (0.0, 10.0)
-    direction_jitter_deg: float = Field(default=8.0, ge=0.0, le=30.0)
-    action_noise: float = Field(default=1.0, ge=0.0, le=10.0)
-    max_steps: int = Field(default=250, gt=10)
+    shape: Literal["T", "F", "7"] = Field(default="T", description="the block: T, F or 7")
+    episodes: int = Field(default=800, gt=0, description="episodes, balanced over strategies")
+    seed: int = Field(default=0, description="random seed (the same seed, the same arrays)")
+    start_jitter: float = Field(
+        default=25.0, ge=0.0, le=60.0, description="spread of the block's start position"
+    )
+    start_gap: Range = Field(
+        default=(0.0, 40.0), description="range of the agent's start distance from the block"
+    )
+    push_distance: Range = Field(
+        default=(110.0, 150.0), description="range of how far the block is pushed"
+    )
+    push_speed: Range = Field(default=(2.0, 3.5), description="range of the pushing speed")
+    transit_speed: Range = Field(
+        default=(10.0, 14.0), description="range of the speed walking round the block"
+    )
+    safe_radius_extra: Range = Field(
+        default=(0.0, 10.0), description="range of the extra clearance walking round the block"
+    )
+    direction_jitter_deg: float = Field(
+        default=8.0, ge=0.0, le=30.0, description="spread of the push direction in degrees"
+    )
+    action_noise: float = Field(
+        default=1.0, ge=0.0, le=10.0, description="Gaussian noise on every action"
+    )
+    max_steps: int = Field(default=250, gt=10, description="longest episode")
 
     @model_validator(mode="after")
     def _ranges_ordered(self) -> Self:
