@@ -68,3 +68,15 @@ def test_offsets_prior_reads_the_state_beyond_row_zero() -> None:
     rel_a = prior.predict_x0(prior.anchor(a) + noise, n, a) - prior.anchor(a)
     rel_b = prior.predict_x0(prior.anchor(b) + noise, n, b) - prior.anchor(b)
     assert not torch.allclose(rel_a[:, 1:], rel_b[:, 1:], atol=1e-4)
+
+
+def test_the_ema_follows_the_weights_at_its_decay() -> None:
+    from didi_cli.train.prior import ema_update
+
+    model, ema = torch.nn.Linear(2, 2), torch.nn.Linear(2, 2)
+    before = ema.weight.detach().clone()
+    ema_update(ema, model, decay=PriorConfig(ema_decay=0.0).ema_decay)  # the EMA is the model
+    torch.testing.assert_close(ema.weight, model.weight)
+    ema.weight.data.copy_(before)
+    ema_update(ema, model, decay=0.75)
+    torch.testing.assert_close(ema.weight, 0.75 * before + 0.25 * model.weight.detach())

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 
 from didi_cli.models.diffusion import PriorConfig
@@ -44,3 +45,16 @@ def test_training_learns_to_reconstruct_both_behaviours() -> None:
         # the direction of each segment survives the bottleneck
         assert ((recon[:, -1] - recon[:, 0]).mean(-1) > 0).eq(rise).float().mean() > 0.95
     assert after < 0.1 * before
+
+
+def test_kl_weight_scales_the_kl_term_of_the_loss() -> None:
+    x = two_kinds(32)
+    losses = []
+    for weight in (0.0, 1.0, 2.0):
+        torch.manual_seed(0)
+        vae = TrajectoryVAE(OBS, ACT, PriorConfig(horizon=H, latent_dim=4, vae_hidden=32,
+                                                  kl_weight=weight))  # fmt: skip
+        torch.manual_seed(1)
+        losses.append(float(vae.loss(x)))
+    kl = losses[1] - losses[0]
+    assert kl > 0 and losses[2] - losses[0] == pytest.approx(2 * kl, rel=1e-4)

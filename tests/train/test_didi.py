@@ -115,6 +115,22 @@ def test_prior_warmup_ramps_the_prior_weight_by_the_step_it_is_told() -> None:
     assert used == [2.5, 5.0, 7.5, 10.0, 10.0, 5.0]
 
 
+@pytest.mark.parametrize("via", ["target", "gradient"])
+def test_the_reward_acts_through_the_target_or_through_its_gradient(via: str) -> None:
+    obj = objective(prior_target="nearest-sample", bank_states=4, bank_samples=3,
+                    reward_weight=2.0, reward_via=via)  # fmt: skip
+    obj.reward = RewardModel(H, OBS, ACT, 16)
+    assert obj.bank is not None
+    state, z = obj.starts[:4], torch.tensor([0, 1, 2, 0])
+    bank_reward = torch.zeros(4, 3)
+    torch.manual_seed(1)
+    total, parts, _ = obj._losses(state, z, obj.bank, bank_reward, 1.0)
+    without = parts["loss/prior_reg"] - obj.config.diversity_weight * parts["objective/diversity"]
+    shift = float(without - total)  # what the reward took off the loss
+    expected = 2.0 * float(parts["objective/reward"]) if via == "gradient" else 0.0
+    assert shift == pytest.approx(expected, abs=1e-5)
+
+
 def test_cosine_schedule_sets_the_policys_rate_by_the_step_it_is_told() -> None:
     obj = objective(prior_target="one-step", lr_schedule="cosine", steps=4, learning_rate=0.1)
     rates = []

@@ -3,7 +3,7 @@
 Feature space (stated in every report): ``displacement``: for each segment, the state at
 every ``stride``-th step minus the segment's first state, in units of the dataset's
 per-dimension standard deviation, flattened. Diversity and multimodality follow the
-Action2Motion definition (method.md section 7).
+Action2Motion definition (docs/method.md, "Evaluation").
 """
 
 from __future__ import annotations
@@ -171,10 +171,8 @@ class SkillClassifier:
 
     Linear rather than nearest-neighbour: a 5-NN must find, among a few dozen start states,
     one whose segments lie nearer than any other skill's from a nearer start, so its score
-    grew with the number of start states evaluated (pusht-human: 0.74 at 64, 0.84 at 206)
-    while a linear map reads what a skill does wherever it starts (0.96 and 0.99). Skills
-    trained without the diversity term stay near chance under it (0.27-0.30 for 4 skills
-    under ``heldout_accuracy``; results/tuning.md, tenth round).
+    grows with the number of start states evaluated, while a linear map reads what a skill
+    does wherever it starts.
     """
 
     def __init__(
@@ -223,8 +221,7 @@ def heldout_accuracy(
 
     ``groups`` (the start-state index of each segment) keeps every start state on one side,
     so the classifier must recognise the skill's behaviour, not the start. Both folds and
-    several splits because one split of a few dozen starts is noisy: the main job's skills
-    scored 0.90-0.97 over ten single splits (results/tuning.md, tenth round).
+    several splits because one split of a few dozen starts is noisy.
     """
     unique = np.unique(groups)
     if len(unique) < 2:

@@ -9,10 +9,8 @@ y = x - anchor(s) with anchor(s) the state in every row's state columns (0 in th
 columns), and gives the denoiser s through its conditioning vector as well. A
 convolutional denoiser that sees s in row 0 only (``"inpaint"``, the default) has to copy
 it to every other row, and a block nobody touches drifts in its samples; as an offset
-"stays put" is 0 (push-t-mix: drift 34 -> 15 px where the data's is 12, results/tuning.md,
-eighth round). Every method takes and returns segments as they are (x), so callers do
-not see the change. Not the default: DIDI's defaults were tuned on the in-painting prior,
-and on this one they leave its skills alike (same round).
+"stays put" is 0. Every method takes and returns segments as they are (x), so callers do
+not see which form a prior uses.
 """
 
 from __future__ import annotations

@@ -174,9 +174,8 @@ class InverseDynamics(nn.Module):
 
     A segment model fits its first action only to tens of pixels, and under position
     control (Push) an action a few pixels behind the agent stops it: the plans push the
-    block while the executed first actions stand still (results/tuning.md, "Executing
-    the plans"). The plan's states say where it is going; this model, fitted on the
-    data's own transitions, says which action goes there.
+    block while the executed first actions stand still. The plan's states say where it is
+    going; this model, fitted on the data's own transitions, says which action goes there.
     """
 
     def __init__(self, obs_dim: int, act_dim: int, lookahead: int, hidden: int = 256) -> None:
