@@ -137,5 +137,11 @@ def sets(*pairs: str) -> list[str]:
 SMALL_RUN = ("batch_size=16", "val_every=5", "checkpoint_every=5")
 TINY_PRIOR = sets("horizon=8", "channels=8", "dim_mults=[1, 2]", "diffusion_steps=10", *SMALL_RUN)
 TINY_SKILLS = sets(
-    "channels=8", "dim_mults=[1, 2]", *SMALL_RUN, "disc_hidden=16", "target_steps=2", "idm_steps=20"
+    "channels=8",
+    "dim_mults=[1, 2]",
+    *SMALL_RUN,
+    "disc_hidden=16",
+    "target_steps=2",
+    "idm_steps=20",
+    "bank_states=64",
 )

@@ -55,6 +55,6 @@ def test_kl_weight_scales_the_kl_term_of_the_loss() -> None:
         vae = TrajectoryVAE(OBS, ACT, PriorConfig(horizon=H, latent_dim=4, vae_hidden=32,
                                                   kl_weight=weight))  # fmt: skip
         torch.manual_seed(1)
-        losses.append(float(vae.loss(x)))
+        losses.append(float(vae.loss(x).detach()))
     kl = losses[1] - losses[0]
     assert kl > 0 and losses[2] - losses[0] == pytest.approx(2 * kl, rel=1e-4)
