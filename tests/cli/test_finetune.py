@@ -9,11 +9,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import Result
+from conftest import Result, copy_trained
 from didi_cli.store import Store
 from helpers import TINY_SKILLS
 
 Didi = Callable[..., Result]
+
+
+@pytest.fixture
+def library(trained: Path, store: Path) -> str:
+    """The session's 3 tiny skills on push-t-mix, in this test's store."""
+    copy_trained(trained, store, ("dataset", "prior", "skills"))
+    return "skills/push-t-mix@v1"
 
 
 def train(didi: Didi, prior: str, *extra: str) -> str:
@@ -26,9 +33,9 @@ def train(didi: Didi, prior: str, *extra: str) -> str:
     ("mode", "budget"), [("rl", ("--episodes", "3")), ("il", ("--demos", "2"))]
 )
 def test_tuning_z_publishes_a_schedule_per_task(
-    didi: Didi, store: Path, prior: str, mode: str, budget: tuple[str, str]
+    didi: Didi, store: Path, library: str, mode: str, budget: tuple[str, str]
 ) -> None:
-    skills = train(didi, prior, "--skills", "3")
+    skills = library
     out = didi(
         "finetune", skills, "--task", "push-t", "--tasks", "2", "--mode", mode, *budget,
         "--set", "z_fit_steps=3", "--set", "z_every=100", "--json",
@@ -61,8 +68,8 @@ def test_a_single_policy_is_tuned_whole(didi: Didi, store: Path, prior: str) -> 
     assert refused.code == 2 and "tuning z changes nothing" in refused.stderr
 
 
-def test_bad_tasks_fail_in_one_line(didi: Didi, store: Path, prior: str) -> None:
-    skills = train(didi, prior)
+def test_bad_tasks_fail_in_one_line(didi: Didi, store: Path, library: str) -> None:
+    skills = library
     unknown = didi("finetune", skills, "--task", "push-x")
     assert unknown.code == 2 and "not a downstream task" in unknown.stderr
     other_shape = didi("finetune", skills, "--task", "push-f")
