@@ -127,7 +127,7 @@ def test_the_reward_acts_through_the_target_or_through_its_gradient(via: str) ->
     total, parts, _ = obj._losses(state, z, obj.bank, bank_reward, 1.0)
     without = parts["loss/prior_reg"] - obj.config.diversity_weight * parts["objective/diversity"]
     shift = float((without - total).detach())  # what the reward took off the loss
-    expected = 2.0 * float(parts["objective/reward"]) if via == "gradient" else 0.0
+    expected = 2.0 * float(parts["objective/reward"].detach()) if via == "gradient" else 0.0
     assert shift == pytest.approx(expected, abs=1e-5)
 
 
