@@ -317,11 +317,11 @@ def _read_zarr(
                 hint="the store is damaged: fetch it again (a store written with zarr's "
                 "write_empty_chunks=False must be rewritten with it True)",
             )
-    step = max(1, int(array.chunks[0])) if array.ndim else 1
+    step = max(1, int(array.chunks[0]))  # a scalar was refused by check_array
     blocks = []
-    for begin in range(0, max(int(array.shape[0]), 1) if array.ndim else 1, step):
+    for begin in range(0, max(int(array.shape[0]), 1), step):
         try:
-            blocks.append(np.asarray(array[begin : begin + step] if array.ndim else array[()]))
+            blocks.append(np.asarray(array[begin : begin + step]))
         except Exception as exc:  # zarr and numcodecs raise many types for damaged chunks
             raise DataError(
                 f"{source}: '{name}' rows {begin}-{begin + step - 1} could not be read "
