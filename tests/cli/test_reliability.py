@@ -93,30 +93,37 @@ def test_a_damaged_zarr_archive_says_so_in_one_line(tmp_path: Path) -> None:
     _only_error(done.stderr, "z.zip: 'data/state' rows")  # the archive, not a temporary dir
 
 
+@pytest.mark.parametrize("moment", ["before the removal", "inside the removal"])
 def test_a_kill_after_the_publish_does_not_publish_the_run_twice(
-    didi: Didi, store: Path, prior: str, monkeypatch: pytest.MonkeyPatch
+    didi: Didi, store: Path, prior: str, monkeypatch: pytest.MonkeyPatch, moment: str
 ) -> None:
     from didi_cli.train import loop
 
-    real = loop.shutil.rmtree
+    real_rmtree, real_remove = loop.shutil.rmtree, loop.remove_run
 
-    def killed_before_cleanup(path: object, *args: object, **kwargs: object) -> None:
-        if ".runs" in str(path):
-            return  # the process died here: the artifact is published, its run remains
-        real(path, *args, **kwargs)  # type: ignore[arg-type]
+    def cut_short(path: Path, *args: object, **kwargs: object) -> None:
+        # a kill in the middle of deleting a run directory: its id went first
+        if ".runs" in str(path) and (Path(path) / loop.RUN_FILE).exists():
+            (Path(path) / loop.RUN_FILE).unlink()
+            return
+        real_rmtree(path, *args, **kwargs)  # type: ignore[arg-type]
 
-    monkeypatch.setattr(loop.shutil, "rmtree", killed_before_cleanup)
+    if moment == "before the removal":
+        monkeypatch.setattr(loop, "remove_run", lambda directory: None)
+    else:
+        monkeypatch.setattr(loop.shutil, "rmtree", cut_short)
     args = ("train-prior", "--dataset", "dataset/push-t-mix", "--name", "once", "--steps", "10",
             "--json", *TINY_PRIOR)  # fmt: skip
     first = didi(*args)
     assert first.code == 0, first.stderr
-    assert (store / ".runs" / "prior-once" / "checkpoint.pt").exists()
-    monkeypatch.setattr(loop.shutil, "rmtree", real)
+    monkeypatch.setattr(loop, "remove_run", real_remove)
+    monkeypatch.setattr(loop.shutil, "rmtree", real_rmtree)
     again = didi(*args, "--resume")
     assert again.code == 0, again.stderr
     assert again.json()["artifact"] == first.json()["artifact"] == "prior/once@v1"
     assert Store(store).versions("prior", "once") == [1]
     assert not (store / ".runs" / "prior-once").exists()
+    assert not (store / ".runs" / ".prior-once.removing").exists()
     # and a new run of the same name trains and publishes v2, as asked
     assert didi(*args).json()["artifact"] == "prior/once@v2"
 

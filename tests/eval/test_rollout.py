@@ -13,7 +13,7 @@ class Recorder:
     """Plans whose k-th action is the point (100 + 10 * skill, 100 + k): which plan and
     which of its actions ran can be read off the executed actions."""
 
-    obs_dim, act_dim, horizon = 5, 2, 8
+    obs_dim, act_dim, horizon, execute = 5, 2, 8, 1
 
     def __init__(self) -> None:
         self.calls = 0
@@ -24,6 +24,15 @@ class Recorder:
         plan = np.zeros((b, self.horizon, 7), np.float32)
         plan[:, :, 5] = 100 + 10 * int(skill)
         plan[:, :, 6] = 100 + np.arange(self.horizon)
+        return plan
+
+
+class Wild(Recorder):
+    """Plans that aim far outside the workspace."""
+
+    def plan_batch(self, obs: Any, skill: Any) -> np.ndarray:
+        plan = super().plan_batch(obs, skill)
+        plan[:, :, 5:] = [-300.0, 5000.0]
         return plan
 
 
@@ -50,3 +59,27 @@ def test_exploration_noise_is_recorded_as_the_env_executes_it() -> None:
     noise = np.full((1, 5, 2), 1000.0)  # far outside the workspace
     r = rollout(Recorder(), 0, "didi/PushT-v0", START, max_steps=5, noise=noise)
     assert (r.actions == 512.0).all()
+
+
+def test_actions_leave_inside_the_action_space() -> None:
+    r = rollout(Wild(), 0, "didi/PushT-v0", START, max_steps=3)
+    assert (r.actions[..., 0] == 0.0).all() and (r.actions[..., 1] == 512.0).all()
+
+
+def test_without_starts_episodes_begin_at_the_envs_own_seeded_reset() -> None:
+    from didi_cli.envs import make
+
+    r = rollout(Recorder(), 0, "didi/PushT-v0", episodes=3, seed=7, max_steps=2)
+    for i in range(3):
+        expected, _ = make("didi/PushT-v0").reset(seed=7 + i)
+        assert np.array_equal(r.observations[i, 0], expected)
+    again = rollout(Recorder(), 1, "didi/PushT-v0", episodes=3, seed=7, max_steps=2)
+    assert np.array_equal(again.observations[:, 0], r.observations[:, 0])  # any skill
+
+
+def test_the_behaviours_own_execute_is_the_default() -> None:
+    planner = Recorder()
+    planner.execute = 4
+    r = rollout(planner, 0, "didi/PushT-v0", START, max_steps=6)
+    assert planner.calls == 2 and r.actions[0, :, 1].tolist() == [100, 101, 102, 103, 100, 101]
+

@@ -10,9 +10,12 @@ locomotion ids (HalfCheetah/Hopper/Walker2d) wrapped to reset to a given state.
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import gymnasium as gym
+import numpy as np
+import numpy.typing as npt
 
 from didi_cli.envs.locomotion import locomotion_name, make_locomotion, mujoco_available
 from didi_cli.envs.push import PushEnv
@@ -35,6 +38,7 @@ __all__ = [
     "SHAPES",
     "SUCCESS_COVERAGE",
     "PushEnv",
+    "action_bounds",
     "block_polygon",
     "centre_of_mass",
     "coverage",
@@ -75,6 +79,17 @@ def make(env_id: str, render_mode: str | None = None, size: int = 192) -> Any:
     if render_mode is not None and push_shape(env_id) is not None:
         return gym.make(env_id, render_mode=render_mode, render_size=size)
     return gym.make(env_id, render_mode=render_mode)
+
+
+@functools.cache
+def action_bounds(env_id: str) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """The (low, high) corners of ``env_id``'s action space."""
+    env = make(env_id)
+    try:
+        space = env.action_space
+        return np.asarray(space.low, np.float64), np.asarray(space.high, np.float64)
+    finally:
+        env.close()
 
 
 def simulable(env_id: str | None) -> bool:

@@ -1,22 +1,16 @@
-"""Closed-loop rollouts: re-plan every step, execute the first action."""
+"""Closed-loop rollouts: a behaviour's controller acting in a batch of episodes."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
 from didi_cli.errors import UsageError
-
-
-class Planner(Protocol):
-    obs_dim: int
-    act_dim: int
-    horizon: int
-
-    def plan_batch(self, obs: npt.ArrayLike, skill: Any) -> npt.NDArray[np.float32]: ...
+from didi_cli.skills.behaviour import Behaviour
+from didi_cli.skills.controller import Controller
 
 
 @dataclass
@@ -73,41 +67,43 @@ def require_simulator(env_id: str | None, dataset_ref: str, why: str) -> str:
 
 
 def rollout(
-    planner: Planner,
+    behaviour: Behaviour,
     skill: Any,
     env_id: str,
-    starts: npt.NDArray[np.floating],
+    starts: npt.NDArray[np.floating] | None = None,
     *,
+    episodes: int | None = None,
     max_steps: int | None = None,
     seed: int = 0,
     options: list[dict[str, Any]] | None = None,
     noise: npt.NDArray[np.floating] | None = None,
-    replan_every: int = 1,
+    replan_every: int | None = None,
 ) -> Rollouts:
-    """One episode per start state, all stepped together so the planner runs batched.
+    """One episode per start state, all stepped together through one ``Controller`` so the
+    behaviour plans batched.
 
-    ``skill``: an index or skill vector for the whole episode, an (episodes, K) array of
-    one vector per episode, or a function of the step t that returns one of these (a
-    schedule: stitching switches skills mid-episode). ``options``: extra reset options per
-    episode (a downstream task's obstacles and goal). ``noise``: (episodes, steps,
-    act_dim) added to the planner's actions (exploration). ``replan_every``: plan every
-    that many steps and execute the plan's actions in between (1: re-plan every step and
-    execute the first action only).
+    ``starts``: the states the episodes start from exactly; None: ``episodes`` episodes
+    from the env's own random reset, seeded ``seed``, ``seed + 1``, ... (the same starts
+    for every behaviour). ``skill``: an index or skill vector for the whole episode, an
+    (episodes, K) array of one vector per episode, or a function of the step t that
+    returns one of these (a schedule: stitching switches skills mid-episode). ``options``:
+    extra reset options per episode (a downstream task's obstacles and goal). ``noise``:
+    (episodes, steps, act_dim) added to the actions (exploration), clipped to the action
+    space. ``replan_every``: actions executed per plan (default: the behaviour's own).
     """
-    if not 1 <= replan_every <= planner.horizon:
-        raise UsageError(
-            f"replan_every {replan_every} is outside 1..{planner.horizon} (the plan's length)",
-            hint="execute at most a whole plan between plans",
-        )
-    envs = [make_env(env_id) for _ in range(len(starts))]
+    if starts is None and episodes is None:
+        raise ValueError("rollout needs start states or a number of episodes")
+    n = len(starts) if starts is not None else int(episodes or 0)
+    envs = [make_env(env_id) for _ in range(n)]
     limit = max_steps or episode_limit(env_id)
-    obs = []
-    for i, (env, start) in enumerate(zip(envs, starts, strict=True)):
-        extra = options[i] if options is not None else {}
-        state = np.asarray(start, dtype=np.float64)
-        o, _ = env.reset(seed=seed + i, options={**extra, "state": state})
-        obs.append(o)
-    n, obs_dim = len(envs), len(obs[0])
+    first = []
+    for i, env in enumerate(envs):
+        extra = dict(options[i]) if options is not None else {}
+        if starts is not None:
+            extra["state"] = np.asarray(starts[i], dtype=np.float64)
+        o, _ = env.reset(seed=seed + i, options=extra or None)
+        first.append(o)
+    obs_dim = len(first[0])
     act_dim = int(np.prod(envs[0].action_space.shape))
     all_obs = np.zeros((n, limit + 1, obs_dim))
     all_act = np.zeros((n, limit, act_dim))
@@ -115,35 +111,38 @@ def rollout(
     lengths = np.zeros(n, dtype=np.int64)
     success = np.zeros(n, dtype=bool)
     infos: list[dict[str, Any]] = [{} for _ in range(n)]
-    all_obs[:, 0] = np.stack(obs)
+    all_obs[:, 0] = np.stack(first)
     alive = np.ones(n, dtype=bool)
-    plans = np.zeros((n, replan_every, act_dim), dtype=np.float32)
-    offset, previous = -1, skill  # steps since the last plan, the skill it was made for
     low, high = envs[0].action_space.low, envs[0].action_space.high
+    initial = skill(0) if callable(skill) else skill
+    controller = Controller(
+        behaviour,
+        initial,
+        execute=behaviour.execute if replan_every is None else replan_every,
+        low=low,
+        high=high,
+    )
     for t in range(limit):
-        idx = np.flatnonzero(alive)
-        if idx.size == 0:
+        if not alive.any():
             break
-        current = skill(t) if callable(skill) else skill
-        switched = t > 0 and not np.array_equal(current, previous)
-        offset = 0 if switched else offset + 1  # a switch of skill starts a fresh plan
-        previous = current
-        if offset % replan_every == 0:
-            offset = 0
-            z = current[idx] if isinstance(current, np.ndarray) and current.ndim == 2 else current
-            plans[idx] = planner.plan_batch(all_obs[idx, t], z)[:, :replan_every, obs_dim:]
-        actions = plans[idx, offset].astype(np.float64)
-        if noise is not None:  # record what the env executes: inside the action space
-            actions = np.clip(actions + noise[idx, t], low, high)
-        for row, i in enumerate(idx.tolist()):
-            o, r, terminated, truncated, info = envs[i].step(actions[row])
-            all_act[i, t], all_obs[i, t + 1], rewards[i, t] = actions[row], o, r
+        if callable(skill):
+            controller.skill = skill(t)
+        # every row is planned for (finished ones from their last state) so that the
+        # plan of each episode depends only on its own states
+        actions = controller.act(all_obs[:, t])
+        if noise is not None:
+            actions = np.clip(actions + noise[:, t], low, high)
+        held = ~alive  # finished before this step: they hold their last state
+        for i in np.flatnonzero(alive).tolist():
+            o, r, terminated, truncated, info = envs[i].step(actions[i])
+            all_act[i, t], all_obs[i, t + 1], rewards[i, t] = actions[i], o, r
             lengths[i] = t + 1
             success[i] |= bool(info.get("is_success", False))
             infos[i] = info
             if terminated or truncated:
                 alive[i] = False
-    for i in range(n):  # pad finished episodes with their last state
+        all_obs[held, t + 1] = all_obs[held, t]
+    for i in range(n):  # after the last live episode ended
         all_obs[i, lengths[i] + 1 :] = all_obs[i, lengths[i]]
     for env in envs:
         env.close()

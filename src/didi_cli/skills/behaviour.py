@@ -8,8 +8,10 @@ import numpy as np
 import numpy.typing as npt
 import torch
 
+from didi_cli.envs import action_bounds, simulable
 from didi_cli.errors import UsageError
 from didi_cli.models.skills import InverseDynamics, SkillPolicy
+from didi_cli.skills.controller import Controller
 from didi_cli.store import Artifact
 
 Array = npt.NDArray[np.float32]
@@ -28,6 +30,8 @@ class Behaviour:
     horizon: int
     device: torch.device
     artifact: Artifact | None = None  # the skills artifact it was loaded from
+    env_id: str | None = None  # the simulator of the data it was trained on
+    execute: int = 1  # actions of each plan a controller executes before the next plan
 
     @property
     def num_skills(self) -> int:
@@ -65,6 +69,18 @@ class Behaviour:
         z = z.reshape(-1, self.num_skills).to(self.device)
         return z.expand(batch, -1) if z.shape[0] == 1 else z
 
+    def controller(
+        self, skill: int | npt.ArrayLike = 0, *, execute: int | None = None
+    ) -> Controller:
+        """Closed-loop execution for ``skill``, as ``didi evaluate`` measures it: plans
+        ``execute`` actions ahead (default: the artifact's own), actions inside the action
+        space of the env the data came from."""
+        bounds = action_bounds(self.env_id) if simulable(self.env_id) and self.env_id else None
+        low, high = bounds if bounds is not None else (None, None)
+        return Controller(
+            self, skill, execute=self.execute if execute is None else execute, low=low, high=high
+        )
+
     def plan(self, obs: npt.ArrayLike, skill: int | npt.ArrayLike = 0) -> Array:
         """(obs_dim,) -> (H, obs_dim + act_dim); (B, obs_dim) -> (B, H, obs_dim + act_dim)."""
         o = np.asarray(obs, dtype=np.float32)
@@ -94,13 +110,14 @@ class Skills(Behaviour):
         env_id: str | None = None,
         artifact: Artifact | None = None,
         device: str = "cpu",
+        execute: int = 1,
     ) -> None:
         self.artifact = artifact
         self.device = torch.device(device)
         self.policy = policy.to(self.device).eval()
         self.executor = executor.to(self.device).eval() if executor is not None else None
         self.obs_dim, self.act_dim, self.horizon = policy.obs_dim, policy.act_dim, policy.horizon
-        self.env_id = env_id
+        self.env_id, self.execute = env_id, execute
 
     @property
     def num_skills(self) -> int:

@@ -118,6 +118,9 @@ class SkillConfig(Config):
         description="executed action: read off the plan's path by an inverse-dynamics model, "
         "or the plan's own",
     )
+    execute: int = Field(
+        default=1, gt=0, description="closed loop: actions of each plan executed before the next"
+    )
     idm_lookahead: int = Field(
         default=12, gt=0, description="inverse dynamics: a_t from s_t and s_t+k (at most H - 2)"
     )
@@ -190,6 +193,7 @@ ABSENT_MEANS: dict[str, Any] = {
     "act_by": "plan",
     "disc_feature": "displacement",
     "lr_schedule": "constant",
+    "execute": 1,
 }
 
 

@@ -120,6 +120,7 @@ def load_skill_library(artifact: Artifact, device: str = "cpu") -> Skills:
         env_id=str(env) if env else None,
         artifact=artifact,
         device=device,
+        execute=record_of(artifact).execute,
     )
 
 
@@ -141,7 +142,9 @@ def load_planner(
         executor=load_executor(artifact),
         device=device,
     )
-    planner.artifact = artifact
+    env = artifact.manifest.info.get("env")
+    planner.artifact, planner.env_id = artifact, str(env) if env else None
+    planner.execute = r.execute
     return planner
 
 

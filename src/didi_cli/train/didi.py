@@ -66,6 +66,7 @@ from didi_cli.train.loop import (
     finished_run,
     hold_run,
     publish,
+    remove_run,
     resolve_device,
     run_dir,
     seed_everything,
@@ -345,13 +346,18 @@ def train_skills(
                     f"diffusion_steps ({prior.num_steps})",
                     hint=f"use --set {key}=N with N <= {prior.num_steps}",
                 )
+    if config.execute > horizon:
+        raise UsageError(
+            f"execute ({config.execute}) exceeds the plan's length H = {horizon}",
+            hint=f"use --set execute=N with N <= {horizon}",
+        )
     pc = prior_record(prior_artifact.manifest.config)
     dataset = store.resolve(pc.dataset)
     view = open_dataset(dataset, pc.val_fraction, pc.seed)
     with hold_run(directory):  # from before the bank is sampled to the publish
         done = finished_run(store, "skills", name, directory)
         if done is not None:
-            shutil.rmtree(directory, ignore_errors=True)
+            remove_run(directory)
             if resume:  # the run asked for was published before its directory was removed
                 return done
         prior = prior.to(dev).requires_grad_(False)

@@ -8,8 +8,10 @@ and is published as an artifact; killing it at any moment leaves the last checkp
 time holds a run (``hold_run``: ``.<kind>-<name>.lock`` beside it) from before its first
 step until it is published: a second one would delete or overwrite the first's checkpoint,
 or the finished run before it is published. Each run has an id (``run.json``) that its
-published manifest records, so a run killed after its publish and before its directory
-was removed is recognised as finished instead of being published twice.
+published manifest records and that stays beside the run directory once it is published
+(``.<kind>-<name>.published``), so a run killed after its publish, before or while its
+directory is removed, is recognised as finished instead of being published twice:
+``--resume`` of a run that was published returns its artifact.
 
 A step whose metrics are NaN or infinite stops the run before anything is checkpointed
 or published: the last good checkpoint stays.
@@ -79,10 +81,26 @@ def run_dir(store: Store, kind: str, name: str) -> Path:
     return store.inside(".runs", f"{check_name(kind, 'kind')}-{check_name(name)}")
 
 
+def remove_run(directory: Path) -> None:
+    """Removes a run directory: renamed aside first, then deleted (a deletion a kill cut
+    short is finished by the next removal)."""
+    aside = directory.with_name(f".{directory.name}.removing")
+    shutil.rmtree(aside, ignore_errors=True)
+    if directory.exists():
+        directory.rename(aside)
+    shutil.rmtree(aside, ignore_errors=True)
+
+
+def _last_run_file(directory: Path) -> Path:
+    return directory.with_name(f".{directory.name}.published")
+
+
 def finished_run(store: Store, kind: str, name: str, directory: Path) -> Artifact | None:
-    """The published version of the run in ``directory``, when it was published already
-    (a process killed between its publish and the removal of its run directory)."""
-    run_id = _run_id(directory)
+    """The published version of the run in ``directory`` when it was published already:
+    a process killed after its publish, before or while its run directory was removed.
+    With no run directory, the run last published under this name (its id is recorded
+    beside the run directory before the directory goes)."""
+    run_id = _run_id(directory) if directory.exists() else _run_id(_last_run_file(directory))
     if run_id is None:
         return None
     for version in reversed(store.versions(kind, name)):
@@ -95,9 +113,11 @@ def finished_run(store: Store, kind: str, name: str, directory: Path) -> Artifac
     return None
 
 
-def _run_id(directory: Path) -> str | None:
+def _run_id(path: Path) -> str | None:
+    """The id in a run directory's run.json, or in the file ``path`` itself."""
     try:
-        value = json.loads((directory / RUN_FILE).read_text()).get("run_id")
+        file = path / RUN_FILE if path.is_dir() else path
+        value = json.loads(file.read_text()).get("run_id")
     except (OSError, ValueError, AttributeError):
         return None
     return str(value) if value else None
@@ -152,7 +172,7 @@ def train(
             start = _load_checkpoint(objective, ckpt_path, config)
             _truncate_metrics(directory / METRICS, start)
         else:
-            shutil.rmtree(directory, ignore_errors=True)
+            remove_run(directory)
             directory.mkdir(parents=True, exist_ok=True)
             _write_atomic(directory / RUN_FILE, json.dumps({"run_id": uuid.uuid4().hex}) + "\n")
         run_id = _run_id(directory) or ""
@@ -399,5 +419,6 @@ def publish(
             "run_id": result.run_id,
             **(info or {}),
         }
-    shutil.rmtree(result.run_dir, ignore_errors=True)
+    _write_atomic(_last_run_file(result.run_dir), json.dumps({"run_id": result.run_id}) + "\n")
+    remove_run(result.run_dir)
     return draft.artifact

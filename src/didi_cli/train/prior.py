@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import copy
-import shutil
 from typing import Any
 
 import torch
@@ -21,6 +20,7 @@ from didi_cli.train.loop import (
     finished_run,
     hold_run,
     publish,
+    remove_run,
     resolve_device,
     run_dir,
     seed_everything,
@@ -127,7 +127,7 @@ def train_prior(
     with hold_run(directory):
         done = finished_run(store, "prior", name, directory)
         if done is not None:
-            shutil.rmtree(directory, ignore_errors=True)
+            remove_run(directory)
             if resume:  # the run asked for was published before its directory was removed
                 return done
         seed_everything(config.seed)

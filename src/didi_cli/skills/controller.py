@@ -1,0 +1,91 @@
+"""Closed-loop execution: how a behaviour acts in an environment, step after step.
+
+A plan is made from the current observation and its first ``execute`` actions are
+executed before the next plan (receding horizon; 1 re-plans every step). Actions leave
+clipped to the action space. ``didi evaluate``, ``stitch``, ``interpolate`` and
+``finetune`` all act through this object, so a hand-written loop over it behaves as they
+measure.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+import numpy.typing as npt
+
+from didi_cli.errors import UsageError
+
+if TYPE_CHECKING:
+    from didi_cli.skills.behaviour import Behaviour
+
+Array = npt.NDArray[np.float64]
+
+
+class Controller:
+    """Acts for one skill (or skill vector) from raw observations; ``reset()`` between
+    episodes. Batched: ``act`` takes (obs_dim,) or (B, obs_dim), one row per episode, all
+    stepped together.
+
+        controller = skills.controller(skill=2)
+        obs, _ = env.reset(seed=0)
+        controller.reset()
+        while True:
+            obs, reward, terminated, truncated, info = env.step(controller.act(obs))
+            if terminated or truncated:
+                break
+    """
+
+    def __init__(
+        self,
+        behaviour: Behaviour,
+        skill: int | npt.ArrayLike = 0,
+        *,
+        execute: int = 1,
+        low: npt.ArrayLike | None = None,
+        high: npt.ArrayLike | None = None,
+    ) -> None:
+        if not 1 <= execute <= behaviour.horizon:
+            raise UsageError(
+                f"execute {execute} is outside 1..{behaviour.horizon} (the plan's length)",
+                hint="execute at most a whole plan between plans",
+            )
+        self.behaviour, self.execute = behaviour, int(execute)
+        self.low = None if low is None else np.asarray(low, dtype=np.float64)
+        self.high = None if high is None else np.asarray(high, dtype=np.float64)
+        self._skill: int | npt.ArrayLike = skill
+        self._plan: Array | None = None  # (B, execute, act_dim): the actions still to run
+        self._next = 0  # the row of the plan the next act executes
+
+    @property
+    def skill(self) -> int | npt.ArrayLike:
+        return self._skill
+
+    @skill.setter
+    def skill(self, skill: int | npt.ArrayLike) -> None:
+        """A new skill (stitching) starts a fresh plan at the next step."""
+        if not _same(skill, self._skill):
+            self._skill, self._plan = skill, None
+
+    def reset(self) -> None:
+        """Forget the plan in progress: the next ``act`` plans from its observation."""
+        self._plan = None
+
+    def act(self, obs: npt.ArrayLike) -> Array:
+        """The next action (act_dim,) or (B, act_dim), raw units, inside the action space."""
+        o = np.asarray(obs, dtype=np.float64)
+        rows = o.reshape(-1, o.shape[-1])
+        if self._plan is None or self._next >= self.execute or len(self._plan) != len(rows):
+            segment = self.behaviour.plan_batch(rows, self._skill)
+            self._plan = segment[:, : self.execute, self.behaviour.obs_dim :].astype(np.float64)
+            self._next = 0
+        action = self._plan[:, self._next]
+        self._next += 1
+        if self.low is not None and self.high is not None:
+            action = np.clip(action, self.low, self.high)
+        return action[0] if o.ndim == 1 else action
+
+
+def _same(a: int | npt.ArrayLike, b: int | npt.ArrayLike) -> bool:
+    a_arr, b_arr = np.asarray(a), np.asarray(b)
+    return a_arr.shape == b_arr.shape and bool(np.array_equal(a_arr, b_arr))
