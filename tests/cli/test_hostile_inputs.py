@@ -469,6 +469,9 @@ CASES: dict[str, Case] = {
     "bank steps above the prior's": Case(
         _skills("--set", "bank_steps=50"), USAGE, "exceeds the prior's diffusion_steps"
     ),
+    "execute beyond the plan": Case(
+        _skills("--set", "execute=99"), USAGE, "exceeds the plan's length"
+    ),
     "skills odd channels": Case(_skills("--set", "channels=3"), USAGE, "even number"),
     "disc rate inf": Case(_skills("--set", "disc_learning_rate=inf"), USAGE, "finite"),
     "noise levels crossed": Case(

@@ -82,4 +82,3 @@ def test_the_behaviours_own_execute_is_the_default() -> None:
     planner.execute = 4
     r = rollout(planner, 0, "didi/PushT-v0", START, max_steps=6)
     assert planner.calls == 2 and r.actions[0, :, 1].tolist() == [100, 101, 102, 103, 100, 101]
-

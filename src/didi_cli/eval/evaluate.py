@@ -24,6 +24,7 @@ from didi_cli.envs.locomotion import (
 )
 from didi_cli.errors import UsageError
 from didi_cli.eval import metrics as M
+from didi_cli.eval.closed_loop import NOTE, STALL_PIXELS, STALL_STEPS, WINDOW, push_scores
 from didi_cli.eval.rollout import Rollouts, can_simulate, rollout
 from didi_cli.skills import open_behaviour
 from didi_cli.store import Artifact, Store
@@ -47,8 +48,13 @@ class EvalConfig(Config):
         default=None, gt=0, description="closed-loop episode length (default: the env's)"
     )
     repeats: int = Field(default=20, gt=0, description="repeated draws of each diversity score")
-    replan_every: int = Field(
-        default=1, gt=0, description="actions executed per plan (1: the first only)"
+    rollout_starts: Literal["reset", "data"] = Field(
+        default="reset",
+        description="closed-loop starts: the env's own reset seeded seed, seed + 1, ..., "
+        "or the evaluation's data start states",
+    )
+    replan_every: int | None = Field(
+        default=None, gt=0, description="actions executed per plan (default: the skills' own)"
     )
     clip_steps: int = Field(
         default=400, ge=0, description="locomotion: steps in each skill's GIF (0: none)"
@@ -171,9 +177,11 @@ def evaluate(
     results: list[Rollouts] = []
     if "rollouts" in want and episodes > 0 and can_simulate(view.env_id):
         assert view.env_id is not None
+        from_data = config.rollout_starts == "data"
         results = [
-            rollout(skills, i, view.env_id, starts[:episodes], max_steps=config.max_steps,
-                    seed=config.seed, replan_every=config.replan_every)
+            rollout(skills, i, view.env_id, starts[:episodes] if from_data else None,
+                    episodes=episodes, max_steps=config.max_steps, seed=config.seed,
+                    replan_every=config.replan_every)
             for i in range(k)
         ]  # fmt: skip
         scores.add(rollout_scores(view, results, labels, config))
@@ -365,18 +373,21 @@ def rollout_scores(
         if labels is not None:
             part.add(Part(per_skill=_behaviour_of_rollouts(view, labels, results)))
         return part
-    part = Part(per_skill=[
-        {
-            "success": round(float(r.success.mean()), 4),
-            "return": round(float(r.returns.mean()), 4),
-            "final_coverage": round(
-                float(np.mean([f.get("coverage", np.nan) for f in r.final_info])), 4
-            ),
-        }
-        for r in results
-    ])  # fmt: skip
-    part.metrics["success_rate"] = round(float(np.mean([r.success.mean() for r in results])), 6)
+    metrics, per_skill = push_scores(results, view.episodes.observations.std(axis=0))
+    for entry, r in zip(per_skill, results, strict=True):
+        entry["return"] = round(float(r.returns.mean()), 4)
+        entry["final_coverage"] = round(
+            float(np.mean([f.get("coverage", np.nan) for f in r.final_info])), 4
+        )
+    part = Part(metrics, per_skill)
     part.metrics["return_mean"] = round(float(np.mean([r.returns.mean() for r in results])), 6)
+    part.notes["closed_loop"] = NOTE.format(
+        episodes=len(results[0].lengths),
+        steps=results[0].rewards.shape[1],
+        starts=f"the env's reset, seeds {config.seed}..{config.seed + len(results[0].lengths) - 1}"
+        if config.rollout_starts == "reset" else "the evaluation's start states",
+        pixels=STALL_PIXELS, stall=STALL_STEPS, window=WINDOW,
+    )  # fmt: skip
     cov = [float(f["coverage"]) for r in results for f in r.final_info if "coverage" in f]
     if cov:
         part.metrics["final_coverage_mean"] = round(float(np.mean(cov)), 6)

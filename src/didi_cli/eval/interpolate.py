@@ -36,8 +36,8 @@ class InterpolateConfig(Config):
     max_steps: int | None = Field(
         default=None, gt=0, description="episode length (default: the env's)"
     )
-    replan_every: int = Field(
-        default=1, gt=0, description="actions executed per plan (1: the first only)"
+    replan_every: int | None = Field(
+        default=None, gt=0, description="actions executed per plan (default: the skills' own)"
     )
     seed: int = Field(default=0, description="random seed")
 

@@ -9,8 +9,7 @@ import numpy as np
 import numpy.typing as npt
 
 from didi_cli.errors import UsageError
-from didi_cli.skills.behaviour import Behaviour
-from didi_cli.skills.controller import Controller
+from didi_cli.skills.controller import Controller, Planning
 
 
 @dataclass
@@ -67,7 +66,7 @@ def require_simulator(env_id: str | None, dataset_ref: str, why: str) -> str:
 
 
 def rollout(
-    behaviour: Behaviour,
+    behaviour: Planning,
     skill: Any,
     env_id: str,
     starts: npt.NDArray[np.floating] | None = None,

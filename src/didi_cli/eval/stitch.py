@@ -48,8 +48,8 @@ class StitchConfig(Config):
     stuck_fraction: float = Field(
         default=0.05, ge=0.0, description="too little: this share of the data's typical motion"
     )
-    replan_every: int = Field(
-        default=1, gt=0, description="actions executed per plan (1: the first only)"
+    replan_every: int | None = Field(
+        default=None, gt=0, description="actions executed per plan (default: the skills' own)"
     )
     seed: int = Field(default=0, description="random seed")
 

@@ -78,8 +78,8 @@ class FinetuneConfig(Config):
     noise_correlation: float = Field(
         default=0.9, ge=0.0, lt=1.0, description="rl, policy: the noise's step-to-step correlation"
     )
-    replan_every: int = Field(
-        default=1, gt=0, description="actions executed per plan (1: the first only)"
+    replan_every: int | None = Field(
+        default=None, gt=0, description="actions executed per plan (default: the skills' own)"
     )
     seed: int = Field(default=0, description="random seed")
 

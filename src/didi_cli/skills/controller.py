@@ -9,17 +9,26 @@ measure.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import numpy as np
 import numpy.typing as npt
 
 from didi_cli.errors import UsageError
 
-if TYPE_CHECKING:
-    from didi_cli.skills.behaviour import Behaviour
-
 Array = npt.NDArray[np.float64]
+
+
+class Planning(Protocol):
+    """What a controller needs of a behaviour (``didi_cli.skills.Behaviour`` has it)."""
+
+    obs_dim: int
+    horizon: int
+    execute: int  # actions of each plan executed before the next, by default
+
+    def plan_batch(
+        self, obs: npt.ArrayLike, skill: int | npt.ArrayLike
+    ) -> npt.NDArray[np.float32]: ...
 
 
 class Controller:
@@ -38,7 +47,7 @@ class Controller:
 
     def __init__(
         self,
-        behaviour: Behaviour,
+        behaviour: Planning,
         skill: int | npt.ArrayLike = 0,
         *,
         execute: int = 1,

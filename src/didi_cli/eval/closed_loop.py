@@ -1,0 +1,116 @@
+"""Closed-loop scores of Push episodes, as LeRobot and Diffusion Policy report Push-T.
+
+An episode's score is the maximum over its steps of the env's reward
+clip(coverage / 0.95, 0, 1); it succeeds when the coverage reaches 0.95 (the env ends it
+there). Beside them: how often an episode stalls (ends unsolved with the agent all but
+still over its last steps), and whether skills that plan apart also act apart (the
+held-out discriminability of windows of the executed episodes).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+
+from didi_cli.eval import metrics as M
+from didi_cli.eval.rollout import Rollouts
+
+STALL_STEPS = 50  # an unsolved episode stalled if its agent moved less than
+STALL_PIXELS = 5.0  # this far over its last STALL_STEPS steps
+WINDOW = 32  # steps of each executed window the skill classifier reads
+AGENT = slice(0, 2)  # the agent's position in a Push observation
+
+NOTE = (
+    "closed loop: {episodes} episodes per skill of at most {steps} steps from {starts};"
+    " max_reward: the episode's best reward clip(coverage / 0.95, 0, 1), averaged;"
+    " success: coverage reached 0.95, with the 95% interval of its Beta(1 + s, 1 + f)"
+    " posterior; stalled: unsolved and the agent moved under {pixels:g} px over its last"
+    " {stall} steps; executed_discriminability: held-out accuracy of a fresh linear"
+    " classifier on {window}-step windows of the executed states, every {window} steps,"
+    " start states split in half"
+)
+
+
+def beta_interval(successes: int, trials: int, level: float = 0.95) -> tuple[float, float]:
+    """The equal-tailed ``level`` interval of a success rate's Beta(1 + s, 1 + f)
+    posterior (uniform prior), computed on a fine grid (to about 1e-4)."""
+    grid = np.linspace(0.0, 1.0, 20001)
+    log_pdf = np.zeros_like(grid)
+    with np.errstate(divide="ignore"):
+        if successes:
+            log_pdf += successes * np.log(grid)
+        if trials - successes:
+            log_pdf += (trials - successes) * np.log1p(-grid)
+    pdf = np.exp(log_pdf - log_pdf.max())
+    cdf = np.cumsum(pdf)
+    cdf /= cdf[-1]
+    tail = (1.0 - level) / 2.0
+    return float(grid[np.searchsorted(cdf, tail)]), float(grid[np.searchsorted(cdf, 1.0 - tail)])
+
+
+def max_rewards(r: Rollouts) -> npt.NDArray[np.float64]:
+    """(N,): each episode's best step reward."""
+    steps = np.arange(r.rewards.shape[1])[None, :] < r.lengths[:, None]
+    return np.where(steps, r.rewards, -np.inf).max(axis=1, initial=0.0)
+
+
+def stalled(r: Rollouts) -> npt.NDArray[np.bool_]:
+    """(N,): episodes that ended unsolved with the agent nearly still over their last
+    ``STALL_STEPS`` steps."""
+    index = np.arange(len(r.lengths))
+    last = r.observations[index, r.lengths, AGENT]
+    before = r.observations[index, np.maximum(r.lengths - STALL_STEPS, 0), AGENT]
+    return (~r.success) & (np.linalg.norm(last - before, axis=-1) < STALL_PIXELS)
+
+
+def executed_windows(
+    results: list[Rollouts], std: npt.NDArray[np.floating], stride: int = 4
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+    """(features, skill, start) of every ``WINDOW``-step window of every skill's episodes,
+    taken every ``WINDOW`` steps while the episode runs; episode i of every skill shares
+    start i."""
+    feats, skill, start = [], [], []
+    for k, r in enumerate(results):
+        for i, length in enumerate(r.lengths.tolist()):
+            for t in range(0, int(length) - WINDOW + 1, WINDOW):
+                feats.append(M.skill_features(r.observations[i, t : t + WINDOW], std, stride))
+                skill.append(k)
+                start.append(i)
+    if not feats:
+        return np.zeros((0, 0)), np.zeros(0, np.int64), np.zeros(0, np.int64)
+    return np.stack(feats), np.asarray(skill), np.asarray(start)
+
+
+def push_scores(
+    results: list[Rollouts], std: npt.NDArray[np.floating], stride: int = 4
+) -> tuple[dict[str, float], list[dict[str, float]]]:
+    """(overall metrics, one entry per skill) of Push episodes, one ``Rollouts`` per skill."""
+    per_skill: list[dict[str, float]] = []
+    for r in results:
+        wins = int(r.success.sum())
+        low, high = beta_interval(wins, len(r.success))
+        per_skill.append({
+            "max_reward": round(float(max_rewards(r).mean()), 4),
+            "success": round(float(r.success.mean()), 4),
+            "success_low": round(low, 4),
+            "success_high": round(high, 4),
+            "stalled": round(float(stalled(r).mean()), 4),
+        })  # fmt: skip
+    rewards = np.concatenate([max_rewards(r) for r in results])
+    success = np.concatenate([r.success for r in results])
+    low, high = beta_interval(int(success.sum()), len(success))
+    metrics = {
+        "max_reward_mean": round(float(rewards.mean()), 6),
+        "max_reward_min_skill": min(p["max_reward"] for p in per_skill),
+        "success_rate": round(float(success.mean()), 6),
+        "success_low": round(low, 6),
+        "success_high": round(high, 6),
+        "stalled_share": round(float(np.concatenate([stalled(r) for r in results]).mean()), 6),
+    }
+    if len(results) > 1:
+        feats, skill, start = executed_windows(results, std, stride)
+        if len(np.unique(skill)) == len(results):
+            accuracy = M.heldout_accuracy(feats, skill, start)
+            if np.isfinite(accuracy):
+                metrics["executed_discriminability"] = round(accuracy, 6)
+    return metrics, per_skill
