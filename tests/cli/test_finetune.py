@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import didi_cli
 from conftest import Result, copy_trained
 from didi_cli.store import Store
 from helpers import TINY_SKILLS
@@ -54,8 +55,16 @@ def test_tuning_z_publishes_a_schedule_per_task(
     assert np.allclose(np.array([r["z"] for r in results]), z, atol=1e-5)
 
 
-def test_a_single_policy_is_tuned_whole(didi: Didi, store: Path, prior: str) -> None:
-    single = train(didi, prior, "--set", "method=single")
+MIXTURE = ("--set", "modes=3", "--set", "history=2", "--set", "mixture_hidden=16")
+
+
+@pytest.mark.parametrize("kind", ["regressed", "mixture"])
+def test_a_single_policy_is_tuned_whole(didi: Didi, store: Path, prior: str, kind: str) -> None:
+    single = train(didi, prior, "--set", "method=single", *(MIXTURE if kind == "mixture" else ()))
+    lib = didi_cli.load_skills(single, store=store)
+    assert lib.num_skills == 1  # a mixture's modes are not skills: its gate picks one
+    obs = np.array([300.0, 300.0, 256.0, 256.0, 0.0])
+    assert lib.act(obs).shape == (2,) and lib.controller().act(obs).shape == (2,)
     out = didi(
         "finetune", single, "--task", "push-t:1", "--mode", "il", "--demos", "1",
         "--set", "fit_steps=2", "--json",

@@ -13,12 +13,12 @@ class Recorder:
     """Plans whose k-th action is the point (100 + 10 * skill, 100 + k): which plan and
     which of its actions ran can be read off the executed actions."""
 
-    obs_dim, act_dim, horizon, execute = 5, 2, 8, 1
+    obs_dim, act_dim, horizon, execute, history = 5, 2, 8, 1, 1
 
     def __init__(self) -> None:
         self.calls = 0
 
-    def plan_batch(self, obs: Any, skill: Any) -> np.ndarray:
+    def plan_batch(self, obs: Any, skill: Any, past: Any = None) -> np.ndarray:
         self.calls += 1
         b = len(obs)
         plan = np.zeros((b, self.horizon, 7), np.float32)
@@ -30,7 +30,7 @@ class Recorder:
 class Wild(Recorder):
     """Plans that aim far outside the workspace."""
 
-    def plan_batch(self, obs: Any, skill: Any) -> np.ndarray:
+    def plan_batch(self, obs: Any, skill: Any, past: Any = None) -> np.ndarray:
         plan = super().plan_batch(obs, skill)
         plan[:, :, 5:] = [-300.0, 5000.0]
         return plan

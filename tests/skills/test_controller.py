@@ -59,9 +59,9 @@ def test_the_controller_plans_every_execute_steps_and_starts_afresh_on_reset(
     calls = []
     plan_batch = skills.plan_batch
 
-    def counting(obs: np.ndarray, skill: object) -> np.ndarray:
+    def counting(obs: np.ndarray, skill: object, past: object = None) -> np.ndarray:
         calls.append(len(obs))
-        return plan_batch(obs, skill)
+        return plan_batch(obs, skill, past)
 
     skills.plan_batch = counting  # type: ignore[method-assign]
     controller = skills.controller(0, execute=3)
@@ -81,3 +81,30 @@ def test_execute_beyond_the_plan_is_refused(trained: Path) -> None:
     skills = didi_cli.load_skills("skills/push-t-mix", store=trained)
     with pytest.raises(UsageError, match="outside 1"):
         skills.controller(0, execute=skills.horizon + 1)
+
+
+class _Seen:
+    """A behaviour that reads one observation before the current one and records it."""
+
+    obs_dim, act_dim, horizon, execute, history = 1, 1, 4, 1, 2
+
+    def __init__(self) -> None:
+        self.past: list[list[float]] = []
+
+    def plan_batch(self, obs: np.ndarray, skill: object, past: np.ndarray | None) -> np.ndarray:
+        assert past is not None
+        self.past.append(past[:, 0, 0].tolist())
+        return np.zeros((len(obs), self.horizon, 2), np.float32)
+
+
+def test_the_controller_hands_a_behaviour_the_observations_before() -> None:
+    from didi_cli.skills.controller import Controller
+
+    seen = _Seen()
+    controller = Controller(seen, 0)
+    for t in range(3):
+        controller.act(np.array([[float(t)], [10.0 + t]]))
+    assert seen.past == [[0.0, 10.0], [0.0, 10.0], [1.0, 11.0]]  # the first step: itself
+    controller.reset()
+    controller.act(np.array([[7.0], [8.0]]))
+    assert seen.past[-1] == [7.0, 8.0]

@@ -1,7 +1,9 @@
 """Trajectory segments of horizon H cut from episodes, and a split by whole episodes.
 
 A segment row is [observation, action] (obs_dim + act_dim features); a segment never
-crosses an episode boundary.
+crosses an episode boundary. With ``pad_end`` a segment starts at every step and the rows
+past its episode's end repeat the episode's last row (what a policy that must act up to
+the last state imitates there: staying put).
 """
 
 from __future__ import annotations
@@ -28,6 +30,16 @@ class Segments:
     episode_of: IntArray  # (S,) which episode each segment belongs to
 
     @cached_property
+    def ends(self) -> IntArray:
+        """(S,) the row after the last of each segment's episode."""
+        return self.episodes.episode_ends[self.episode_of].astype(np.int64)
+
+    @cached_property
+    def firsts(self) -> IntArray:
+        """(S,) the first row of each segment's episode."""
+        return self.episodes.episode_starts[self.episode_of].astype(np.int64)
+
+    @cached_property
     def rows(self) -> npt.NDArray[np.float32]:
         """(N, obs_dim + act_dim): every transition as a segment row."""
         return np.concatenate([self.episodes.observations, self.episodes.actions], axis=1)
@@ -36,7 +48,7 @@ class Segments:
         """(len(index), H, obs_dim + act_dim) segments."""
         rows = self.rows
         offsets = self.starts[index][:, None] + np.arange(self.horizon)[None, :]
-        return rows[offsets]
+        return rows[np.minimum(offsets, self.ends[index][:, None] - 1)]
 
     def subset(self, episode_ids: IntArray) -> Segments:
         keep = np.isin(self.episode_of, episode_ids)
@@ -46,10 +58,10 @@ class Segments:
         return subset
 
 
-def make_segments(episodes: Episodes, horizon: int) -> Segments:
+def make_segments(episodes: Episodes, horizon: int, *, pad_end: bool = False) -> Segments:
     starts, owners = [], []
     for i, (s, e) in enumerate(zip(episodes.episode_starts, episodes.episode_ends, strict=True)):
-        count = int(e - s) - horizon + 1
+        count = int(e - s) if pad_end else int(e - s) - horizon + 1
         if count > 0:
             starts.append(np.arange(s, s + count))
             owners.append(np.full(count, i))

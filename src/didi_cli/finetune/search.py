@@ -42,7 +42,7 @@ from pydantic import Field
 from didi_cli.config import Config
 from didi_cli.eval.rollout import Rollouts, episode_limit, rollout
 from didi_cli.finetune.tasks import PushTask, expert_demos
-from didi_cli.models.skills import SkillPolicy
+from didi_cli.models.skills import MixturePolicy, SkillPolicy
 from didi_cli.skills import Skills
 
 
@@ -239,7 +239,9 @@ def split_pieces(demos: list[torch.Tensor], count: int, every: int) -> list[torc
     return out
 
 
-def _imitation_loss(policy: SkillPolicy, windows: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+def _imitation_loss(
+    policy: SkillPolicy | MixturePolicy, windows: torch.Tensor, z: torch.Tensor
+) -> torch.Tensor:
     """Per row of z (B, K) and window (B, H, D): the policy's segment against the window."""
     out = policy(windows[:, 0, : policy.obs_dim], z)
     return ((out - windows) ** 2).mean(dim=(1, 2))
@@ -252,7 +254,7 @@ def _z_il(skills: Skills, tasks: list[PushTask], c: FinetuneConfig) -> Tuned:
 
 
 def fit_z(
-    policy: SkillPolicy, windows: list[torch.Tensor], c: FinetuneConfig
+    policy: SkillPolicy | MixturePolicy, windows: list[torch.Tensor], c: FinetuneConfig
 ) -> npt.NDArray[np.float32]:
     """Per group of normalised demonstration windows: z started at the learned skill that
     fits best, then descended on for ``z_fit_steps``, the policy frozen -> (groups, K)."""
@@ -276,7 +278,7 @@ def fit_z(
     return z.detach().numpy().astype(np.float32)
 
 
-def _best_skill(policy: SkillPolicy, windows: torch.Tensor) -> int:
+def _best_skill(policy: SkillPolicy | MixturePolicy, windows: torch.Tensor) -> int:
     """The learned skill whose segments are nearest the windows."""
     k = policy.num_skills
     eye = torch.eye(k)
@@ -297,7 +299,10 @@ def _fit_policy(
     z = torch.ones(c.batch_size, policy.num_skills)
     for _ in range(c.fit_steps):
         w = windows[torch.randint(0, len(windows), (c.batch_size,), generator=gen)]
-        loss = F.mse_loss(policy(w[:, 0, : policy.obs_dim], z), w)
+        if isinstance(policy, MixturePolicy):  # the mixture is fine-tuned as it was fitted
+            loss = policy.nll(w[:, 0, : policy.obs_dim], None, w)
+        else:
+            loss = F.mse_loss(policy(w[:, 0, : policy.obs_dim], z), w)
         opt.zero_grad()
         loss.backward()
         opt.step()

@@ -7,6 +7,10 @@ vector conditions every residual block. The first observation slot of the output
 the given state. With ``residual`` the network outputs each later state as an offset
 from the given one: a segment's states differ from its first by a few pixels a step, a
 precision an absolute output does not reach (it showed as a jump at row 1).
+
+With ``history`` h > 1 the policy also reads the h - 1 observations before the given one
+(as offsets from it), beside the skill vector: a Push observation holds the agent's
+position but not its velocity, which the previous one tells.
 """
 
 from __future__ import annotations
@@ -31,9 +35,10 @@ class SkillPolicy(nn.Module):
         channels: int,
         dim_mults: tuple[int, ...],
         residual: bool = False,
+        history: int = 1,
     ) -> None:
         super().__init__()
-        self.residual = residual
+        self.residual, self.history = residual, history
         self.obs_dim, self.act_dim, self.num_skills, self.horizon = (
             obs_dim,
             act_dim,
@@ -42,6 +47,15 @@ class SkillPolicy(nn.Module):
         )
         self.skill_embedding = nn.Sequential(
             nn.Linear(num_skills, channels * 4), nn.Mish(), nn.Linear(channels * 4, channels)
+        )
+        self.history_embedding = (
+            nn.Sequential(
+                nn.Linear((history - 1) * obs_dim, channels * 4),
+                nn.Mish(),
+                nn.Linear(channels * 4, channels),
+            )
+            if history > 1
+            else None
         )
         self.net = TemporalUNet(
             in_dim=obs_dim + act_dim,
@@ -53,9 +67,18 @@ class SkillPolicy(nn.Module):
         )
         self.normalizer = Normalizer(obs_dim + act_dim)
 
-    def forward(self, state: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
-        """state: (B, obs_dim) normalised, z: (B, K) skill vectors -> (B, H, D) normalised."""
+    def forward(
+        self, state: torch.Tensor, z: torch.Tensor, past: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """state: (B, obs_dim) normalised, z: (B, K) skill vectors, past: (B, history - 1,
+        obs_dim) the observations before the state, oldest first, normalised (None: the
+        state itself, as at an episode's start) -> (B, H, D) normalised."""
         b = state.shape[0]
+        cond = self.skill_embedding(z)
+        if self.history_embedding is not None:
+            if past is None:
+                past = state[:, None, :].expand(b, self.history - 1, self.obs_dim)
+            cond = cond + self.history_embedding((past - state[:, None, :]).flatten(1))
         ramp = torch.linspace(0, 1, self.horizon, device=state.device)[None, :, None]
         x = torch.cat(
             [
@@ -64,13 +87,85 @@ class SkillPolicy(nn.Module):
             ],
             dim=-1,
         )
-        out = self.net(x, self.skill_embedding(z))
+        out = self.net(x, cond)
         if self.residual:
             offsets = torch.zeros_like(out)
             offsets[:, :, : self.obs_dim] = state[:, None, :]
             out = out + offsets
         first = torch.cat([state, out[:, 0, self.obs_dim :]], dim=-1)[:, None, :]
         return torch.cat([first, out[:, 1:]], dim=1)
+
+    def normalize_state(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.normalizer.normalize_leading(obs)
+
+
+class MixturePolicy(nn.Module):
+    """Imitation as a mixture: from a state (and the ``history`` - 1 observations before
+    it) one MLP pass writes ``modes`` whole segments, the logits of which one the data
+    continues with, and each mode has a learned per-entry spread. Fitted by the mixture's
+    likelihood, the modes split where the data does (round the block on the left or on
+    the right) where one regressed segment averages them and stalls between.
+
+    It stands in for a ``SkillPolicy`` whose skills are its modes (``forward(state, z)``
+    writes mode z's segment); what acts picks the likeliest mode (``gate``).
+    """
+
+    def __init__(
+        self, obs_dim: int, act_dim: int, *, modes: int, horizon: int, hidden: int, history: int
+    ) -> None:
+        super().__init__()
+        self.obs_dim, self.act_dim, self.horizon = obs_dim, act_dim, horizon
+        self.num_skills = self.modes = modes
+        self.history = history
+        width = obs_dim + act_dim
+        self.net = mlp(history * obs_dim, hidden, modes * (horizon * width + 1), layers=3)
+        self.log_std = nn.Parameter(torch.full((modes, horizon, width), -1.0))
+        self.normalizer = Normalizer(width)
+
+    def _inputs(self, state: torch.Tensor, past: torch.Tensor | None) -> torch.Tensor:
+        if self.history == 1:
+            return state
+        if past is None:
+            past = state[:, None, :].expand(state.shape[0], self.history - 1, self.obs_dim)
+        return torch.cat([state, (past - state[:, None, :]).flatten(1)], dim=-1)
+
+    def all_modes(
+        self, state: torch.Tensor, past: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, obs_dim) normalised -> every mode's segment (B, modes, H, D), with the states
+        as offsets from the given one and row 0's state the given one, and (B, modes)
+        logits."""
+        b, m, d = state.shape[0], self.modes, self.obs_dim
+        out = self.net(self._inputs(state, past))
+        logits, flat = out[:, :m], out[:, m:]
+        seg = flat.reshape(b, m, self.horizon, d + self.act_dim)
+        states = seg[..., :d] + state[:, None, None, :]
+        states = torch.cat([state[:, None, None, :].expand(b, m, 1, d), states[:, :, 1:]], dim=2)
+        return torch.cat([states, seg[..., d:]], dim=-1), logits
+
+    def forward(
+        self, state: torch.Tensor, z: torch.Tensor, past: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """Mode z's segment (z one-hot; other vectors blend the modes' segments)."""
+        segments, _ = self.all_modes(state, past)
+        return (z[:, :, None, None] * segments).sum(dim=1)
+
+    def gate(self, state: torch.Tensor, past: torch.Tensor | None = None) -> torch.Tensor:
+        """(B, modes) one-hot: the likeliest mode from each state."""
+        _, logits = self.all_modes(state, past)
+        return torch.nn.functional.one_hot(logits.argmax(dim=-1), self.modes).float()
+
+    def nll(
+        self, state: torch.Tensor, past: torch.Tensor | None, target: torch.Tensor
+    ) -> torch.Tensor:
+        """Mean negative log-likelihood per entry of the segments ``target`` (B, H, D),
+        row 0's state (given) left out."""
+        segments, logits = self.all_modes(state, past)
+        log_std = self.log_std.clamp(-7.0, 2.0)
+        log_p = -0.5 * ((target[:, None] - segments) / log_std.exp()) ** 2 - log_std
+        log_p = log_p[:, :, 1:].flatten(2).sum(-1) + log_p[:, :, 0, self.obs_dim :].sum(-1)
+        joint = torch.log_softmax(logits, dim=-1) + log_p
+        return -torch.logsumexp(joint, dim=-1).mean() / target[0].numel()
 
     def normalize_state(self, obs: torch.Tensor) -> torch.Tensor:
         return self.normalizer.normalize_leading(obs)

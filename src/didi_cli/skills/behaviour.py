@@ -10,7 +10,7 @@ import torch
 
 from didi_cli.envs import action_bounds, simulable
 from didi_cli.errors import UsageError
-from didi_cli.models.skills import InverseDynamics, SkillPolicy
+from didi_cli.models.skills import InverseDynamics, MixturePolicy, SkillPolicy
 from didi_cli.skills.controller import Controller
 from didi_cli.store import Artifact
 
@@ -32,13 +32,35 @@ class Behaviour:
     artifact: Artifact | None = None  # the skills artifact it was loaded from
     env_id: str | None = None  # the simulator of the data it was trained on
     execute: int = 1  # actions of each plan a controller executes before the next plan
+    history: int = 1  # observations a plan reads: the current and history - 1 before it
 
     @property
     def num_skills(self) -> int:
         raise NotImplementedError
 
-    def plan_batch(self, obs: npt.ArrayLike, skill: int | npt.ArrayLike) -> Array:
-        """(B, obs_dim) raw states -> (B, H, obs_dim + act_dim) raw segments."""
+    def plan_batch(
+        self, obs: npt.ArrayLike, skill: int | npt.ArrayLike, past: npt.ArrayLike | None = None
+    ) -> Array:
+        """(B, obs_dim) raw states -> (B, H, obs_dim + act_dim) raw segments. ``past``:
+        (B, history - 1, obs_dim) raw observations before them, oldest first (None: the
+        states themselves, as at an episode's start); read where ``history`` > 1."""
+        raise NotImplementedError
+
+    def past_observations(self, past: npt.ArrayLike | None, batch: int) -> torch.Tensor | None:
+        """``past`` as normalised tensor rows, shape-checked (None where not read)."""
+        if self.history <= 1 or past is None:
+            return None
+        p = torch.as_tensor(np.asarray(past, dtype=np.float32), device=self.device)
+        want = (batch, self.history - 1, self.obs_dim)
+        if tuple(p.shape) != want:
+            raise UsageError(
+                f"past observations must be {want}, got {tuple(p.shape)}",
+                hint="pass the observations before each state, oldest first",
+            )
+        return self.normalize_observations(p)
+
+    def normalize_observations(self, obs: torch.Tensor) -> torch.Tensor:
+        """Raw observations (..., obs_dim) in the units the model reads."""
         raise NotImplementedError
 
     def observations(self, obs: npt.ArrayLike) -> torch.Tensor:
@@ -81,18 +103,27 @@ class Behaviour:
             self, skill, execute=self.execute if execute is None else execute, low=low, high=high
         )
 
-    def plan(self, obs: npt.ArrayLike, skill: int | npt.ArrayLike = 0) -> Array:
-        """(obs_dim,) -> (H, obs_dim + act_dim); (B, obs_dim) -> (B, H, obs_dim + act_dim)."""
+    def plan(
+        self, obs: npt.ArrayLike, skill: int | npt.ArrayLike = 0, past: npt.ArrayLike | None = None
+    ) -> Array:
+        """(obs_dim,) -> (H, obs_dim + act_dim); (B, obs_dim) -> (B, H, obs_dim + act_dim).
+        ``past``: the observations before (history - 1 of them, oldest first; batched
+        alike), where the behaviour reads them."""
         o = np.asarray(obs, dtype=np.float32)
-        out = self.plan_batch(o.reshape(-1, o.shape[-1]), skill)
+        p = None if past is None else np.asarray(past, dtype=np.float32)
+        if p is not None and o.ndim == 1:
+            p = p[None]
+        out = self.plan_batch(o.reshape(-1, o.shape[-1]), skill, p)
         return out[0] if o.ndim == 1 else out
 
-    def act(self, obs: npt.ArrayLike, skill: int | npt.ArrayLike = 0) -> Array:
-        """The first action of the plan: (act_dim,) or (B, act_dim), raw units."""
-        o = np.asarray(obs, dtype=np.float32)
-        segment = self.plan_batch(o.reshape(-1, o.shape[-1]), skill)
-        actions = segment[:, 0, self.obs_dim :]
-        return actions[0] if o.ndim == 1 else actions
+    def act(
+        self, obs: npt.ArrayLike, skill: int | npt.ArrayLike = 0, past: npt.ArrayLike | None = None
+    ) -> Array:
+        """The first action of the plan: (act_dim,) or (B, act_dim), raw units. Closed
+        loop acts through ``controller``, which executes a plan's first ``execute``
+        actions and keeps the observations a plan reads."""
+        segment = self.plan(obs, skill, past)
+        return segment[..., 0, self.obs_dim :]
 
 
 class Skills(Behaviour):
@@ -104,7 +135,7 @@ class Skills(Behaviour):
 
     def __init__(
         self,
-        policy: SkillPolicy,
+        policy: SkillPolicy | MixturePolicy,
         executor: InverseDynamics | None = None,
         *,
         env_id: str | None = None,
@@ -116,18 +147,28 @@ class Skills(Behaviour):
         self.device = torch.device(device)
         self.policy = policy.to(self.device).eval()
         self.executor = executor.to(self.device).eval() if executor is not None else None
+        self.history = policy.history
         self.obs_dim, self.act_dim, self.horizon = policy.obs_dim, policy.act_dim, policy.horizon
         self.env_id, self.execute = env_id, execute
 
     @property
     def num_skills(self) -> int:
-        return self.policy.num_skills
+        return 1 if isinstance(self.policy, MixturePolicy) else self.policy.num_skills
+
+    def normalize_observations(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.policy.normalize_state(obs)
 
     @torch.no_grad()
-    def plan_batch(self, obs: npt.ArrayLike, skill: int | npt.ArrayLike) -> Array:
+    def plan_batch(
+        self, obs: npt.ArrayLike, skill: int | npt.ArrayLike, past: npt.ArrayLike | None = None
+    ) -> Array:
         o = self.observations(obs)
         z = self.skill_vectors(skill, o.shape[0])
-        segment = self.policy(self.policy.normalize_state(o), z)
+        state = self.policy.normalize_state(o)
+        before = self.past_observations(past, o.shape[0])
+        if isinstance(self.policy, MixturePolicy):  # the mode the data likeliest continues with
+            z = self.policy.gate(state, before)
+        segment = self.policy(state, z, before)
         if self.executor is not None:  # the actions that head for the plan's states
             segment = self.executor.execute(segment)
         return self.policy.normalizer.unnormalize(segment).cpu().numpy()

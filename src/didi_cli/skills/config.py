@@ -118,6 +118,15 @@ class SkillConfig(Config):
         description="executed action: read off the plan's path by an inverse-dynamics model, "
         "or the plan's own",
     )
+    history: int = Field(
+        default=1, ge=1, description="observations the policy reads: the current and h - 1 before"
+    )
+    modes: int = Field(
+        default=1, ge=1, description="single: segments the imitation mixes (an MLP writes all)"
+    )
+    mixture_hidden: int = Field(
+        default=512, gt=0, description="single with modes > 1: the mixture MLP's width"
+    )
     execute: int = Field(
         default=1, gt=0, description="closed loop: actions of each plan executed before the next"
     )
@@ -166,11 +175,25 @@ class SkillConfig(Config):
 
     @model_validator(mode="after")
     def _sensible(self) -> SkillConfig:
-        if self.sense_checked and self.noise_low > self.noise_high:
+        if not self.sense_checked:
+            return self
+        if self.noise_low > self.noise_high:
             raise ValueError(
                 f"noise_low ({self.noise_low}) cannot exceed noise_high ({self.noise_high})"
             )
+        if self.modes > 1 and self.method != "single":
+            raise ValueError(f"modes > 1 mixes the imitation of method=single, not {self.method}")
+        if self.history > 1 and self.method not in ("single", "kmeans-di"):
+            raise ValueError(
+                f"history > 1 is read by the imitation methods (single, kmeans-di), "
+                f"not yet by {self.method}"
+            )
         return self
+
+    @property
+    def policy_skills(self) -> int:
+        """The length of the policy's z: the skills, or a mixture's modes."""
+        return self.modes if self.modes > 1 else self.skills
 
 
 class SkillsRecord(SkillConfig):
@@ -194,6 +217,8 @@ ABSENT_MEANS: dict[str, Any] = {
     "disc_feature": "displacement",
     "lr_schedule": "constant",
     "execute": 1,
+    "history": 1,
+    "modes": 1,
 }
 
 

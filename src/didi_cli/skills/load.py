@@ -7,11 +7,23 @@ from pathlib import Path
 
 from didi_cli.errors import UsageError
 from didi_cli.models.diffusion import DiffusionPrior, PriorConfig
-from didi_cli.models.skills import Discriminator, InverseDynamics, RewardModel, SkillPolicy
+from didi_cli.models.skills import (
+    Discriminator,
+    InverseDynamics,
+    MixturePolicy,
+    RewardModel,
+    SkillPolicy,
+)
 from didi_cli.models.vae import TrajectoryVAE
 from didi_cli.models.weights import load_into
 from didi_cli.skills.behaviour import Behaviour, Skills
-from didi_cli.skills.config import PlannerConfig, SkillsRecord, prior_record, skills_record
+from didi_cli.skills.config import (
+    PlannerConfig,
+    SkillConfig,
+    SkillsRecord,
+    prior_record,
+    skills_record,
+)
 from didi_cli.skills.planner import DiffuserPlanner
 from didi_cli.store import Artifact, Store
 
@@ -59,17 +71,29 @@ def record_of(artifact: Artifact) -> SkillsRecord:
     return skills_record(artifact.manifest.config)
 
 
-def load_policy(artifact: Artifact) -> SkillPolicy:
-    r = record_of(artifact)
-    policy = SkillPolicy(
-        r.obs_dim,
-        r.act_dim,
+def build_policy(
+    r: SkillConfig, obs_dim: int, act_dim: int, horizon: int
+) -> SkillPolicy | MixturePolicy:
+    """The (untrained) policy of skills with these settings: the skill U-Net, or for a
+    mixture imitation (modes > 1) the mixture MLP."""
+    if r.modes > 1:
+        return MixturePolicy(obs_dim, act_dim, modes=r.modes, horizon=horizon,
+                             hidden=r.mixture_hidden, history=r.history)  # fmt: skip
+    return SkillPolicy(
+        obs_dim,
+        act_dim,
         num_skills=r.skills,
-        horizon=r.horizon,
+        horizon=horizon,
         channels=r.channels,
         dim_mults=r.dim_mults,
         residual=r.policy_residual,
+        history=r.history,
     )
+
+
+def load_policy(artifact: Artifact) -> SkillPolicy | MixturePolicy:
+    r = record_of(artifact)
+    policy = build_policy(r, r.obs_dim, r.act_dim, r.horizon)
     load_into(policy, artifact.file(POLICY_FILE))
     return policy.eval()
 

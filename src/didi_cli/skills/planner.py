@@ -72,8 +72,10 @@ class DiffuserPlanner(Behaviour):
             score = score + self.config.reward_weight * self.reward(x0)
         return score
 
-    def plan_batch(self, obs: npt.ArrayLike, skill: int | npt.ArrayLike) -> Array:
-        o = self.observations(obs)
+    def plan_batch(
+        self, obs: npt.ArrayLike, skill: int | npt.ArrayLike, past: npt.ArrayLike | None = None
+    ) -> Array:
+        o = self.observations(obs)  # a planner reads the current state alone
         c, prior = self.config, self.prior
         b, p = o.shape[0], c.plans
         z = self.skill_vectors(skill, b).repeat_interleave(p, dim=0)

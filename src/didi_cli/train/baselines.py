@@ -14,7 +14,7 @@ import numpy.typing as npt
 import torch
 import torch.nn.functional as F
 
-from didi_cli.models.skills import SkillPolicy, displacement_features
+from didi_cli.models.skills import MixturePolicy, SkillPolicy, displacement_features
 from didi_cli.train.loop import set_learning_rate
 from didi_cli.train.prior import SegmentBatches
 
@@ -91,11 +91,12 @@ def _features(batches: SegmentBatches, obs_dim: int) -> npt.NDArray[np.float64]:
 
 class ImitationObjective:
     """pi(s_t, z) regressed onto the dataset segments labelled z (all but row 0's state,
-    which is given)."""
+    which is given). A ``MixturePolicy`` (``single`` with modes > 1) is fitted by its
+    mixture's likelihood instead."""
 
     def __init__(
         self,
-        policy: SkillPolicy,
+        policy: SkillPolicy | MixturePolicy,
         train: tuple[SegmentBatches, torch.Tensor],
         val: tuple[SegmentBatches, torch.Tensor] | None,
         *,
@@ -118,9 +119,13 @@ class ImitationObjective:
         self, batches: SegmentBatches, labels: torch.Tensor, idx: torch.Tensor
     ) -> torch.Tensor:
         segment = batches.take(idx)
+        d, h = self.policy.obs_dim, self.policy.history
+        state = segment[:, 0, :d]
+        past = batches.past(idx, h - 1)[..., :d] if h > 1 else None
+        if isinstance(self.policy, MixturePolicy):
+            return self.policy.nll(state, past, segment)
         z = F.one_hot(labels[idx].to(segment.device), self.policy.num_skills).float()
-        out = self.policy(segment[:, 0, : self.policy.obs_dim], z)
-        return F.mse_loss(out, segment)
+        return F.mse_loss(self.policy(state, z, past), segment)
 
     def step(self, t: int) -> dict[str, float]:
         batches, labels = self.train
@@ -138,4 +143,5 @@ class ImitationObjective:
         batches, labels = self.val
         n = min(len(batches), 1024)
         idx = torch.linspace(0, len(batches) - 1, n).long().to(batches.starts.device)
-        return {"val/imitation": float(self._loss(batches, labels, idx))}
+        with torch.no_grad():
+            return {"val/imitation": float(self._loss(batches, labels, idx))}

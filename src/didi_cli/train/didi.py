@@ -42,6 +42,7 @@ from didi_cli.models.nets import unet_problem
 from didi_cli.models.skills import (
     Discriminator,
     InverseDynamics,
+    MixturePolicy,
     RewardModel,
     SkillPolicy,
 )
@@ -53,6 +54,7 @@ from didi_cli.skills.load import (
     POLICY_FILE,
     REWARD_FILE,
     Prior,
+    build_policy,
     load_diffusion_prior,
     load_prior,
     record_of,
@@ -363,19 +365,12 @@ def train_skills(
         prior = prior.to(dev).requires_grad_(False)
         if config.method == "single":
             config = config.model_copy(update={"skills": 1})
-        policy = SkillPolicy(
-            obs_dim,
-            act_dim,
-            num_skills=config.skills,
-            horizon=horizon,
-            channels=config.channels,
-            dim_mults=config.dim_mults,
-            residual=config.policy_residual,
-        )
+        policy = build_policy(config, obs_dim, act_dim, horizon)
         policy.normalizer.load_state_dict(prior.normalizer.state_dict())
         policy.to(dev)
         objective: DIDIObjective | ImitationObjective
         if wanted is not None:
+            assert isinstance(policy, SkillPolicy)  # a mixture is an imitation's (single)
             objective = _didi_objective(prior, policy, view, config, dev)
         else:
             objective = _imitation_objective(policy, view, config, dev)
@@ -523,10 +518,15 @@ def _didi_objective(
 
 
 def _imitation_objective(
-    policy: SkillPolicy, view: DatasetView, config: SkillConfig, dev: torch.device
+    policy: SkillPolicy | MixturePolicy,
+    view: DatasetView,
+    config: SkillConfig,
+    dev: torch.device,
 ) -> ImitationObjective:
-    """kmeans-di / single: clusters of the training segments, each imitated by its skill."""
-    segments = make_segments(view.episodes, policy.horizon)
+    """kmeans-di / single: clusters of the training segments, each imitated by its skill
+    (single with modes > 1: one mixture). Segments start at every step, the last ones
+    padded, so the policy learns to act up to an episode's final states."""
+    segments = make_segments(view.episodes, policy.horizon, pad_end=True)
     train_batches = SegmentBatches(segments.subset(view.train_ids), policy.normalizer, dev)
     labels, centroids = segment_clusters(train_batches, policy.obs_dim, config.skills, config.seed)
     val = None

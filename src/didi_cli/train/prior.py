@@ -41,6 +41,8 @@ class SegmentBatches:
         rows = torch.as_tensor(segments.rows, device=device)
         self.rows = normalizer.to(device).normalize(rows)
         self.starts = torch.as_tensor(segments.starts, device=device)
+        self.ends = torch.as_tensor(segments.ends, device=device)  # padded segments stop here
+        self.firsts = torch.as_tensor(segments.firsts, device=device)
         self.offsets = torch.arange(segments.horizon, device=device)
 
     def __len__(self) -> int:
@@ -51,7 +53,15 @@ class SegmentBatches:
         return self.take(idx)
 
     def take(self, idx: torch.Tensor) -> torch.Tensor:
-        return self.rows[self.starts[idx][:, None] + self.offsets[None, :]]
+        rows = self.starts[idx][:, None] + self.offsets[None, :]
+        return self.rows[torch.minimum(rows, self.ends[idx][:, None] - 1)]
+
+    def past(self, idx: torch.Tensor, steps: int) -> torch.Tensor:
+        """(B, steps, D): the ``steps`` rows before each segment's first, oldest first; at
+        an episode's start, its first row stands in for the rows before it."""
+        back = torch.arange(steps, 0, -1, device=self.starts.device)
+        rows = self.starts[idx][:, None] - back[None, :]
+        return self.rows[torch.maximum(rows, self.firsts[idx][:, None])]
 
 
 class PriorObjective:
