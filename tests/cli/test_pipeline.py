@@ -59,6 +59,12 @@ def test_chain_through_pipes_and_python_api(
     ):
         assert key in report["metrics"]
     assert Path(str(report["figure"])).stat().st_size > 1000
+    assert Path(str(report["closed_loop_figure"])).stat().st_size > 1000
+    for key in ("max_reward_mean", "success_low", "success_high", "stalled_share"):
+        assert key in report["metrics"]
+    # one episode of 8 steps holds no 32-step window: said, not scored
+    assert "executed_discriminability" not in report["metrics"]
+    assert report["notes"]["executed_discriminability"].startswith("skipped")
     with h5py.File(out) as f:
         assert f["observations"].shape == (3, 4, 8, 5) and f["actions"].shape == (3, 4, 8, 2)
         assert f.attrs["skill_encoding"] == "one-hot"

@@ -94,6 +94,8 @@ def evaluate(
         return
     evaluation, result = publish_evaluation(st, artifacts[0], conf, wanted, export_to=export)
     figure = evaluation.path / "skills.png"
+    loop = evaluation.path / "closed_loop.png"
+    loop_figure = str(loop) if loop.exists() else None
     if json_:
         emit_json(
             {
@@ -102,6 +104,7 @@ def evaluate(
                 "metrics": result.metrics,
                 "per_skill": result.per_skill,
                 "figure": str(figure),
+                "closed_loop_figure": loop_figure,
                 "export": str(export) if export else None,
                 "notes": result.notes,
                 **context_of(result),
@@ -120,6 +123,8 @@ def evaluate(
         if isinstance(note, str) and note.startswith("skipped"):
             stdout.print(f"{key}: {note}")
     stdout.print(f"figure: {figure}\nreport: {evaluation.ref}")
+    if loop_figure:
+        stdout.print(f"closed loop: {loop_figure}")
 
 
 def _print_comparison(done: Comparison, json_: bool) -> None:

@@ -380,6 +380,10 @@ def rollout_scores(
             float(np.mean([f.get("coverage", np.nan) for f in r.final_info])), 4
         )
     part = Part(metrics, per_skill)
+    if len(results) > 1 and "executed_discriminability" not in metrics:
+        part.notes["executed_discriminability"] = (
+            f"skipped: it needs two or more episodes per skill of at least {WINDOW} steps"
+        )
     part.metrics["return_mean"] = round(float(np.mean([r.returns.mean() for r in results])), 6)
     part.notes["closed_loop"] = NOTE.format(
         episodes=len(results[0].lengths),

@@ -182,6 +182,43 @@ def _draw_paths(
     ax.set_yticks([])
 
 
+def closed_loop_figure(
+    path: Path,
+    rollouts: list[Any],
+    shape: str,
+    *,
+    starts: int = 3,
+    labels: list[str] | None = None,
+    title: str = "",
+) -> Path:
+    """A row per shared start (episode j of every skill starts alike), a column per skill:
+    the goal pose (outline), the start pose (green), the block's path (thick), the agent's
+    (thin) and where the block ended (grey), with the episode's best reward."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Polygon
+
+    from didi_cli.envs.shapes import GOAL_POSE, outline_world
+    from didi_cli.eval.closed_loop import max_rewards
+
+    k, n = len(rollouts), min(starts, min(len(r.lengths) for r in rollouts))
+    fig, axes = plt.subplots(n, k, figsize=(2.6 * k, 2.7 * n), squeeze=False, layout="constrained")
+    for i, r in enumerate(rollouts):
+        colour = plt.get_cmap("tab10")(i % 10)
+        best = max_rewards(r)
+        for j in range(n):
+            ax = axes[j][i]
+            goal = r.final_info[j].get("goal_pose", GOAL_POSE)
+            ax.add_patch(Polygon(outline_world(shape, goal), closed=True, fc="none",
+                                 ec="#2f7d32", lw=1.0, ls="--"))  # fmt: skip
+            _draw_paths(ax, [r.observations[j, : r.lengths[j] + 1]], colour, shape)
+            name = labels[i] if labels else f"skill {i}"
+            ax.set_title(f"{name}, start {j}: best {best[j]:.2f}", fontsize=7)
+    return _save(fig, path, title, dpi=90)
+
+
 def comparison_figure(path: Path, groups: list[Any], metrics: tuple[str, ...]) -> Path:
     """One bar chart per metric: a bar per (dataset, method) group, the spread over its
     runs as an error bar, grouped by dataset."""

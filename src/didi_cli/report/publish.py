@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from didi_cli.envs import locomotion_name
+from didi_cli.envs import locomotion_name, push_shape
 from didi_cli.eval.compare import COMPARED, Group, compare, flat_metrics
 from didi_cli.eval.evaluate import EvalConfig, Evaluation, evaluate, export
 from didi_cli.eval.interpolate import InterpolateConfig, InterpolateResult, interpolate
@@ -28,6 +28,7 @@ from didi_cli.finetune.run import FinetuneRun, run_finetune
 from didi_cli.finetune.search import FinetuneConfig
 from didi_cli.models.weights import save_torch
 from didi_cli.report.figures import (
+    closed_loop_figure,
     comparison_figure,
     interpolation_figure,
     skills_figure,
@@ -66,6 +67,15 @@ def publish_evaluation(
             labels=[_label(p) for p in result.per_skill],
             title=f"{skills.ref}: {result.starts_from}",
         )
+        shape = push_shape(result.env_id)
+        if result.rollouts and shape is not None:
+            closed_loop_figure(
+                draft.dir / "closed_loop.png",
+                result.rollouts,
+                shape,
+                labels=[_label(p) for p in result.per_skill],
+                title=f"{skills.ref} in closed loop ({result.env_id})",
+            )
         _clips(draft.dir, result, config.clip_steps)
         context = context_of(result)
         report = {
