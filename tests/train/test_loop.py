@@ -4,6 +4,8 @@ survive a kill."""
 from __future__ import annotations
 
 import fcntl
+import os
+import signal
 from pathlib import Path
 
 import pytest
@@ -12,7 +14,15 @@ from torch import nn
 
 from didi_cli.errors import StoreError, UsageError
 from didi_cli.store import Store
-from didi_cli.train.loop import Diverged, hold_run, lock_file, read_metrics, run_dir, train
+from didi_cli.train.loop import (
+    Diverged,
+    Interrupted,
+    hold_run,
+    lock_file,
+    read_metrics,
+    run_dir,
+    train,
+)
 
 
 class _Tiny:
@@ -147,3 +157,30 @@ def test_run_names_are_checked_before_they_become_paths(tmp_path: Path) -> None:
         with pytest.raises(UsageError, match="invalid artifact name"):
             run_dir(store, "prior", name)
     assert (victim / "precious").read_text() == "keep"
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_a_stop_signal_checkpoints_whole_steps_and_resumes_to_the_same_weights(
+    tmp_path: Path, sig: signal.Signals
+) -> None:
+    def run(directory: Path, steps: int, *, resume: bool = False, stop_at: int = -1) -> _Tiny:
+        torch.manual_seed(0)
+        objective = _Tiny()
+
+        def progress(step: int, total: int, metrics: dict[str, float]) -> None:
+            if step == stop_at:
+                os.kill(os.getpid(), sig)
+
+        with hold_run(directory):
+            train(objective, directory=directory, config={}, steps=steps, checkpoint_every=100,
+                  val_every=100, resume=resume, fresh=False, progress=progress)  # fmt: skip
+        return objective
+
+    whole = run(tmp_path / ".runs" / "prior-whole", 6)
+    cut = tmp_path / ".runs" / "prior-cut"
+    with pytest.raises(Interrupted, match="interrupted at step 3 of 6"):
+        run(cut, 6, stop_at=3)
+    assert torch.load(cut / "checkpoint.pt", weights_only=True)["step"] == 3
+    resumed = run(cut, 6, resume=True)
+    assert torch.equal(resumed.net.weight, whole.net.weight)
+    assert signal.getsignal(sig) in (signal.SIG_DFL, signal.default_int_handler)

@@ -25,6 +25,8 @@ import json
 import math
 import os
 import shutil
+import signal
+import threading
 import time
 import uuid
 from collections.abc import Callable, Iterator
@@ -193,26 +195,29 @@ def train(
 
         _set_mode(objective, train=True)
         try:
-            while step < steps:
-                metrics = objective.step(step)
-                _check_finite(metrics, step + 1, ckpt_path, handle)
-                step += 1
-                final.update(metrics)
-                if step % log_every == 0 or step == steps:
-                    log(metrics)
-                if step % val_every == 0 or step == steps:
-                    _set_mode(objective, train=False)
-                    with torch.no_grad():
-                        val = objective.validate()
-                    _set_mode(objective, train=True)
-                    _check_finite(val, step, ckpt_path, handle)
-                    final.update(val)
-                    log(val)
-                if step % checkpoint_every == 0 and step < steps:
-                    handle.flush()
-                    _save_checkpoint(objective, ckpt_path, step, config)
-                if progress:
-                    progress(step, steps, final)
+            with _stop_requests() as asked:
+                while step < steps and not asked:
+                    metrics = objective.step(step)
+                    _check_finite(metrics, step + 1, ckpt_path, handle)
+                    step += 1
+                    final.update(metrics)
+                    if step % log_every == 0 or step == steps:
+                        log(metrics)
+                    if step % val_every == 0 or step == steps:
+                        _set_mode(objective, train=False)
+                        with torch.no_grad():
+                            val = objective.validate()
+                        _set_mode(objective, train=True)
+                        _check_finite(val, step, ckpt_path, handle)
+                        final.update(val)
+                        log(val)
+                    if step % checkpoint_every == 0 and step < steps:
+                        handle.flush()
+                        _save_checkpoint(objective, ckpt_path, step, config)
+                    if progress:
+                        progress(step, steps, final)
+            if asked:  # SIGINT or SIGTERM: stopped between two steps
+                raise KeyboardInterrupt
         except KeyboardInterrupt:
             handle.flush()
             _save_checkpoint(objective, ckpt_path, step, config)
@@ -224,6 +229,30 @@ def train(
         board.close()
     _set_mode(objective, train=False)
     return RunResult(directory, step, final, start, time.monotonic() - began, run_id)
+
+
+@contextmanager
+def _stop_requests() -> Iterator[list[int]]:
+    """SIGINT (Ctrl-C) and SIGTERM (what ``kill``, ``scancel`` and preemption send) ask the
+    loop to stop at the next step boundary, so the checkpoint it writes holds whole steps
+    only; a second one stops at once. Outside the main thread signals cannot be caught and
+    Ctrl-C interrupts as usual."""
+    asked: list[int] = []
+    if threading.current_thread() is not threading.main_thread():
+        yield asked
+        return
+
+    def ask(signum: int, frame: object) -> None:
+        if asked:  # asked twice: stop now, in the middle of the step
+            raise KeyboardInterrupt
+        asked.append(signum)
+
+    previous = {sig: signal.signal(sig, ask) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield asked
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 def _check_finite(metrics: dict[str, float], step: int, ckpt_path: Path, handle: Any) -> None:
