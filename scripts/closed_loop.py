@@ -62,13 +62,13 @@ def skills_name(dataset: str, method: str, seed: int) -> str:
     return f"{dataset}-{trained_as}-s{seed}"
 
 
-def jobs(dataset: str, method: str, seed: int, skills: int) -> Job:
+def jobs(dataset: str, method: str, seed: int, skills: int, steps: int | None) -> Job:
     sets, _ = METHODS[method]
     name = skills_name(dataset, method, seed)
     args = ["train-skills", "--prior", f"prior/{dataset}", "--name", name]
     args += ["--seed", str(seed), "--skills", str(skills)]
-    if method in STEPS:
-        args += ["--steps", str(STEPS[method])]
+    if steps or method in STEPS:
+        args += ["--steps", str(steps or STEPS[method])]
     for s in sets:
         args += ["--set", s]
     return Job("skills", name, tuple(args))
@@ -85,6 +85,8 @@ def main() -> None:
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     parser.add_argument("--skills", type=int, default=4)
     parser.add_argument("--episodes", type=int, default=50)
+    parser.add_argument("--prior-steps", type=int, default=3000)
+    parser.add_argument("--skill-steps", type=int, default=None, help="default: each method's")
     parser.add_argument("--jobs", type=int, default=2)
     args = parser.parse_args()
     started = time.time()
@@ -94,14 +96,12 @@ def main() -> None:
         source = ("--from", str(PUSHT_HUMAN)) if d == "pusht-human" and PUSHT_HUMAN.exists() else ()
         fetch.append(Job("dataset", d, ("fetch-data", d, *source)))
     runner.stage(fetch)
-    runner.stage(
-        [
-            Job("prior", d, ("train-prior", "--dataset", f"dataset/{d}", "--name", d))
-            for d in args.datasets
-        ]
-    )
+    prior = ("train-prior", "--steps", str(args.prior_steps), "--dataset")
+    runner.stage([Job("prior", d, (*prior, f"dataset/{d}", "--name", d)) for d in args.datasets])
     wanted = {(d, m, s) for d in args.datasets for m in args.methods for s in args.seeds}
-    runner.stage(sorted({jobs(d, m, s, args.skills) for d, m, s in wanted}, key=str))
+    runner.stage(
+        sorted({jobs(d, m, s, args.skills, args.skill_steps) for d, m, s in wanted}, key=str)
+    )
     results: dict[tuple[str, str], list[dict[str, Any]]] = {}
     for d, m, s in sorted(wanted):
         name = skills_name(d, m, s)
@@ -146,7 +146,7 @@ def write(
         "",
         "Methods: " + "; ".join(
             f"`{m}`: train-skills {' '.join('--set ' + s for s in METHODS[m][0]) or 'defaults'}"
-            + (f" --steps {STEPS[m]}" if m in STEPS else "")
+            + (f" --steps {args.skill_steps or STEPS[m]}" if args.skill_steps or m in STEPS else "")
             + (f", evaluated with {', '.join(METHODS[m][1])}" if METHODS[m][1] else "")
             for m in args.methods
         ) + ".",
