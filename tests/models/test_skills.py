@@ -42,7 +42,7 @@ def test_a_mixture_keeps_both_ways_where_one_regressed_segment_averages_them() -
         opt.step()
     with torch.no_grad():
         segments, logits = policy.all_modes(torch.zeros(1, 2))
-        chosen = policy(torch.zeros(1, 2), policy.gate(torch.zeros(1, 2)))
+        chosen = policy.likeliest(torch.zeros(1, 2))
     ends = sorted(float(v) for v in segments[0, :, -1, 0])
     assert ends[0] < -0.8 and ends[1] > 0.8  # one mode per way, not their mean 0
     assert torch.softmax(logits, -1).min() > 0.3  # both about as likely

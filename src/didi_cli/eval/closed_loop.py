@@ -85,27 +85,27 @@ def push_scores(
     results: list[Rollouts], std: npt.NDArray[np.floating], stride: int = 4
 ) -> tuple[dict[str, float], list[dict[str, float]]]:
     """(overall metrics, one entry per skill) of Push episodes, one ``Rollouts`` per skill."""
+    best = [max_rewards(r) for r in results]
+    still = [stalled(r) for r in results]
     per_skill: list[dict[str, float]] = []
-    for r in results:
-        wins = int(r.success.sum())
-        low, high = beta_interval(wins, len(r.success))
+    for r, b, s in zip(results, best, still, strict=True):
+        low, high = beta_interval(int(r.success.sum()), len(r.success))
         per_skill.append({
-            "max_reward": round(float(max_rewards(r).mean()), 4),
+            "max_reward": round(float(b.mean()), 4),
             "success": round(float(r.success.mean()), 4),
             "success_low": round(low, 4),
             "success_high": round(high, 4),
-            "stalled": round(float(stalled(r).mean()), 4),
+            "stalled": round(float(s.mean()), 4),
         })  # fmt: skip
-    rewards = np.concatenate([max_rewards(r) for r in results])
     success = np.concatenate([r.success for r in results])
     low, high = beta_interval(int(success.sum()), len(success))
     metrics = {
-        "max_reward_mean": round(float(rewards.mean()), 6),
+        "max_reward_mean": round(float(np.concatenate(best).mean()), 6),
         "max_reward_min_skill": min(p["max_reward"] for p in per_skill),
         "success_rate": round(float(success.mean()), 6),
         "success_low": round(low, 6),
         "success_high": round(high, 6),
-        "stalled_share": round(float(np.concatenate([stalled(r) for r in results]).mean()), 6),
+        "stalled_share": round(float(np.concatenate(still).mean()), 6),
     }
     if len(results) > 1:
         feats, skill, start = executed_windows(results, std, stride)

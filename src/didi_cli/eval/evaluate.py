@@ -25,7 +25,7 @@ from didi_cli.envs.locomotion import (
 from didi_cli.errors import UsageError
 from didi_cli.eval import metrics as M
 from didi_cli.eval.closed_loop import NOTE, STALL_PIXELS, STALL_STEPS, WINDOW, push_scores
-from didi_cli.eval.rollout import Rollouts, can_simulate, rollout
+from didi_cli.eval.rollout import ReplanEvery, Rollouts, can_simulate, rollout
 from didi_cli.skills import open_behaviour
 from didi_cli.store import Artifact, Store
 
@@ -53,9 +53,7 @@ class EvalConfig(Config):
         description="closed-loop starts: the env's own reset seeded seed, seed + 1, ..., "
         "or the evaluation's data start states",
     )
-    replan_every: int | None = Field(
-        default=None, gt=0, description="actions executed per plan (default: the skills' own)"
-    )
+    replan_every: ReplanEvery = None
     clip_steps: int = Field(
         default=400, ge=0, description="locomotion: steps in each skill's GIF (0: none)"
     )

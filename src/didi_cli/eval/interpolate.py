@@ -21,7 +21,7 @@ from didi_cli.config import Config
 from didi_cli.data.view import trained_on
 from didi_cli.errors import UsageError
 from didi_cli.eval.evaluate import pick_starts
-from didi_cli.eval.rollout import Rollouts, require_simulator, rollout
+from didi_cli.eval.rollout import ReplanEvery, Rollouts, require_simulator, rollout
 from didi_cli.skills import open_behaviour
 from didi_cli.store import Artifact, Store
 
@@ -36,9 +36,7 @@ class InterpolateConfig(Config):
     max_steps: int | None = Field(
         default=None, gt=0, description="episode length (default: the env's)"
     )
-    replan_every: int | None = Field(
-        default=None, gt=0, description="actions executed per plan (default: the skills' own)"
-    )
+    replan_every: ReplanEvery = None
     seed: int = Field(default=0, description="random seed")
 
 

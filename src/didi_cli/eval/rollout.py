@@ -3,13 +3,19 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Annotated, Any
 
 import numpy as np
 import numpy.typing as npt
+from pydantic import Field
 
 from didi_cli.errors import UsageError
 from didi_cli.skills.controller import Controller, Planning
+
+# every closed-loop command's ``--set replan_every``: None executes the skills' own chunk
+ReplanEvery = Annotated[
+    int | None, Field(gt=0, description="actions executed per plan (default: the skills' own)")
+]
 
 
 @dataclass

@@ -40,7 +40,7 @@ import torch.nn.functional as F
 from pydantic import Field
 
 from didi_cli.config import Config
-from didi_cli.eval.rollout import Rollouts, episode_limit, rollout
+from didi_cli.eval.rollout import ReplanEvery, Rollouts, episode_limit, rollout
 from didi_cli.finetune.tasks import PushTask, expert_demos
 from didi_cli.models.skills import MixturePolicy, SkillPolicy
 from didi_cli.skills import Skills
@@ -78,9 +78,7 @@ class FinetuneConfig(Config):
     noise_correlation: float = Field(
         default=0.9, ge=0.0, lt=1.0, description="rl, policy: the noise's step-to-step correlation"
     )
-    replan_every: int | None = Field(
-        default=None, gt=0, description="actions executed per plan (default: the skills' own)"
-    )
+    replan_every: ReplanEvery = None
     seed: int = Field(default=0, description="random seed")
 
 

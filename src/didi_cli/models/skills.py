@@ -76,9 +76,7 @@ class SkillPolicy(nn.Module):
         b = state.shape[0]
         cond = self.skill_embedding(z)
         if self.history_embedding is not None:
-            if past is None:
-                past = state[:, None, :].expand(b, self.history - 1, self.obs_dim)
-            cond = cond + self.history_embedding((past - state[:, None, :]).flatten(1))
+            cond = cond + self.history_embedding(past_offsets(state, past, self.history))
         ramp = torch.linspace(0, 1, self.horizon, device=state.device)[None, :, None]
         x = torch.cat(
             [
@@ -99,6 +97,14 @@ class SkillPolicy(nn.Module):
         return self.normalizer.normalize_leading(obs)
 
 
+def past_offsets(state: torch.Tensor, past: torch.Tensor | None, history: int) -> torch.Tensor:
+    """(B, (history - 1) * obs_dim): the observations before ``state`` as offsets from it,
+    flattened; None (an episode's start) reads as the state itself, offsets 0."""
+    if past is None:
+        return state.new_zeros(state.shape[0], (history - 1) * state.shape[1])
+    return (past - state[:, None, :]).flatten(1)
+
+
 class MixturePolicy(nn.Module):
     """Imitation as a mixture: from a state (and the ``history`` - 1 observations before
     it) one MLP pass writes ``modes`` whole segments, the logits of which one the data
@@ -107,7 +113,7 @@ class MixturePolicy(nn.Module):
     the right) where one regressed segment averages them and stalls between.
 
     It stands in for a ``SkillPolicy`` whose skills are its modes (``forward(state, z)``
-    writes mode z's segment); what acts picks the likeliest mode (``gate``).
+    writes mode z's segment); what acts takes the likeliest mode's (``likeliest``).
     """
 
     def __init__(
@@ -125,9 +131,7 @@ class MixturePolicy(nn.Module):
     def _inputs(self, state: torch.Tensor, past: torch.Tensor | None) -> torch.Tensor:
         if self.history == 1:
             return state
-        if past is None:
-            past = state[:, None, :].expand(state.shape[0], self.history - 1, self.obs_dim)
-        return torch.cat([state, (past - state[:, None, :]).flatten(1)], dim=-1)
+        return torch.cat([state, past_offsets(state, past, self.history)], dim=-1)
 
     def all_modes(
         self, state: torch.Tensor, past: torch.Tensor | None = None
@@ -150,10 +154,10 @@ class MixturePolicy(nn.Module):
         segments, _ = self.all_modes(state, past)
         return (z[:, :, None, None] * segments).sum(dim=1)
 
-    def gate(self, state: torch.Tensor, past: torch.Tensor | None = None) -> torch.Tensor:
-        """(B, modes) one-hot: the likeliest mode from each state."""
-        _, logits = self.all_modes(state, past)
-        return torch.nn.functional.one_hot(logits.argmax(dim=-1), self.modes).float()
+    def likeliest(self, state: torch.Tensor, past: torch.Tensor | None = None) -> torch.Tensor:
+        """(B, H, D): the segment of the likeliest mode from each state (what acts)."""
+        segments, logits = self.all_modes(state, past)
+        return segments[torch.arange(state.shape[0], device=state.device), logits.argmax(-1)]
 
     def nll(
         self, state: torch.Tensor, past: torch.Tensor | None, target: torch.Tensor

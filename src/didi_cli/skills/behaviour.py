@@ -167,8 +167,9 @@ class Skills(Behaviour):
         state = self.policy.normalize_state(o)
         before = self.past_observations(past, o.shape[0])
         if isinstance(self.policy, MixturePolicy):  # the mode the data likeliest continues with
-            z = self.policy.gate(state, before)
-        segment = self.policy(state, z, before)
+            segment = self.policy.likeliest(state, before)
+        else:
+            segment = self.policy(state, z, before)
         if self.executor is not None:  # the actions that head for the plan's states
             segment = self.executor.execute(segment)
         return self.policy.normalizer.unnormalize(segment).cpu().numpy()
