@@ -59,3 +59,8 @@ class StoreError(DidiError):
 def first_line(exc: BaseException) -> str:
     """The first line of an exception's message, or its type's name when it has none."""
     return str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+
+
+class StateResetError(UsageError):
+    """An env that does not start where ``reset(options={"state": ...})`` asked: rollouts
+    from given start states would silently start from its own random ones."""

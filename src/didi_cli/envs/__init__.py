@@ -4,8 +4,13 @@
 (Diffusion Policy's simulator: frictionless block, its centre of gravity and moment), in
 which those demonstrations replay exactly.
 
-``make`` is the one way didi builds an env: the Push ids, and Gymnasium's MuJoCo
-locomotion ids (HalfCheetah/Hopper/Walker2d) wrapped to reset to a given state.
+It also registers ``didi/HalfCheetah-v4``, ``didi/Hopper-v4``, ``didi/Walker2d-v4`` (and
+their ``-v5``): Gymnasium's MuJoCo walkers wrapped to reset to a given state (registering
+needs no mujoco; making one does).
+
+``make`` is the one way didi builds an env: the ids above, and Gymnasium's own locomotion
+ids (``HalfCheetah-v4``, as datasets.toml names them), which it builds as didi's.
+Every id registered here passes Gymnasium's ``check_env``.
 """
 
 from __future__ import annotations
@@ -17,8 +22,16 @@ import gymnasium as gym
 import numpy as np
 import numpy.typing as npt
 
-from didi_cli.envs.locomotion import locomotion_name, make_locomotion, mujoco_available
+from didi_cli.envs.locomotion import (
+    LOCOMOTION_IDS,
+    didi_locomotion_id,
+    locomotion_name,
+    make_locomotion,
+    mujoco_available,
+)
+from didi_cli.envs.locomotion import state_observation as locomotion_state_observation
 from didi_cli.envs.push import PushEnv
+from didi_cli.envs.push import state_observation as push_state_observation
 from didi_cli.envs.shapes import (
     GOAL_POSE,
     SHAPES,
@@ -34,6 +47,7 @@ from didi_cli.envs.shapes import (
 __all__ = [
     "GOAL_POSE",
     "LEGACY_PUSHT_ID",
+    "LOCOMOTION_IDS",
     "PUSH_ENV_IDS",
     "SHAPES",
     "SUCCESS_COVERAGE",
@@ -47,9 +61,11 @@ __all__ = [
     "make",
     "push_shape",
     "register_envs",
+    "registered_ids",
     "reward_from_coverage",
     "shape_area",
     "simulable",
+    "starts_at",
 ]
 
 MAX_EPISODE_STEPS = 300
@@ -75,10 +91,11 @@ def push_shape(env_id: str | None) -> str | None:
 def make(env_id: str, render_mode: str | None = None, size: int = 192) -> Any:
     """The env ``env_id``; every didi env takes ``reset(options={"state": obs})``."""
     if locomotion_name(env_id) is not None and env_id in gym.registry:
-        return make_locomotion(env_id, render_mode, size)
+        return make_locomotion(env_id, render_mode, size)  # Gymnasium's ids as didi's
     if render_mode is not None and push_shape(env_id) is not None:
         return gym.make(env_id, render_mode=render_mode, render_size=size)
-    return gym.make(env_id, render_mode=render_mode)
+    # render_mode only when asked: an env without rendering need not take the argument
+    return gym.make(env_id) if render_mode is None else gym.make(env_id, render_mode=render_mode)
 
 
 @functools.cache
@@ -92,28 +109,63 @@ def action_bounds(env_id: str) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.
         env.close()
 
 
+def starts_at(env_id: str, state: npt.ArrayLike, obs: npt.ArrayLike) -> bool:
+    """Whether ``obs``, what ``reset(options={"state": state})`` returned, is that state:
+    up to what the env's observation does to a state (Push clips it to the workspace and
+    wraps the angle; Hopper and Walker2d clip velocities to +-10) and float rounding.
+    An env that ignores the option starts elsewhere (by far more than this tolerance)."""
+    got = np.asarray(obs, dtype=np.float64).reshape(-1)
+    want = np.asarray(state, dtype=np.float64).reshape(-1)
+    if got.shape != want.shape:
+        return False
+    if push_shape(env_id) is not None:
+        want = push_state_observation(want)
+        turn = (got[4] - want[4] + np.pi) % (2 * np.pi) - np.pi  # 2pi - eps is 0 + eps
+        return bool(np.allclose(got[:4], want[:4], rtol=0, atol=1e-6) and abs(turn) <= 1e-6)
+    if locomotion_name(env_id) is not None:
+        want = locomotion_state_observation(env_id, want)
+    # float32 observations round a float64 state at about 1e-7 relative
+    return bool(np.allclose(got, want, rtol=1e-6, atol=1e-6))
+
+
 def simulable(env_id: str | None) -> bool:
     """Whether ``make(env_id)`` can work here (a known id, its physics installed)."""
     if not env_id or env_id not in gym.registry:
         return False
-    return locomotion_name(env_id) is None or mujoco_available()
+    if locomotion_name(env_id) is None:
+        return True
+    return didi_locomotion_id(env_id) in LOCOMOTION_IDS and mujoco_available()
 
 
 def register_envs() -> None:
-    """Registers the Push ids; safe to call again (re-registering would only warn)."""
-    ids: list[tuple[str, dict[str, object]]] = [
+    """Registers didi's ids; safe to call again (re-registering would only warn)."""
+    push: list[tuple[str, dict[str, object]]] = [
         (env_id, {"shape": shape}) for shape, env_id in PUSH_ENV_IDS.items()
     ]
-    ids.append((LEGACY_PUSHT_ID, {"shape": "T", "legacy_physics": True}))
-    for env_id, kwargs in ids:
-        if env_id in gym.registry:
-            continue
-        gym.register(
-            id=env_id,
-            entry_point="didi_cli.envs.push:PushEnv",
-            max_episode_steps=MAX_EPISODE_STEPS,
-            kwargs=kwargs,
-        )
+    push.append((LEGACY_PUSHT_ID, {"shape": "T", "legacy_physics": True}))
+    for env_id, kwargs in push:
+        if env_id not in gym.registry:
+            gym.register(
+                id=env_id,
+                entry_point="didi_cli.envs.push:PushEnv",
+                max_episode_steps=MAX_EPISODE_STEPS,
+                kwargs=kwargs,
+            )
+    for env_id, base in LOCOMOTION_IDS.items():
+        if env_id not in gym.registry:
+            spec = gym.spec(base)  # its episode length and threshold, as Gymnasium's own
+            gym.register(
+                id=env_id,
+                entry_point="didi_cli.envs.locomotion:state_reset_env",
+                max_episode_steps=spec.max_episode_steps,
+                reward_threshold=spec.reward_threshold,
+                kwargs={"base": base},
+            )
+
+
+def registered_ids() -> list[str]:
+    """Every id didi registers with Gymnasium."""
+    return [*PUSH_ENV_IDS.values(), LEGACY_PUSHT_ID, *LOCOMOTION_IDS]
 
 
 register_envs()

@@ -311,6 +311,14 @@ class PushEnv(gym.Env[F64Array, F64Array]):
         return self._goal
 
 
+def state_observation(state: npt.ArrayLike) -> F64Array:
+    """The observation a Push env reports after ``reset(options={"state": state})``: the
+    state clipped to the workspace, its angle wrapped into [0, 2pi)."""
+    s = np.asarray(state, dtype=np.float64).reshape(-1)
+    obs = np.concatenate([s[:4], s[4:] % TWO_PI])
+    return np.clip(obs, 0.0, np.array([WORKSPACE_SIZE] * 4 + [TWO_PI])[: len(obs)])
+
+
 def _stop_at_obstacles(
     px: float, py: float, vx: float, vy: float, obstacles: tuple[Box, ...]
 ) -> tuple[float, float, float, float]:
