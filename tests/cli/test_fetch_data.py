@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pickle
 import subprocess
 import sys
 from collections.abc import Callable
@@ -12,6 +13,7 @@ import numpy as np
 import pytest
 
 from conftest import Result
+from data.formats import write_lerobot, write_minari_arrow
 from didi_cli.data.episodes import read_episodes, read_eval_labels
 from didi_cli.errors import ExitCode
 from didi_cli.store import Store
@@ -277,3 +279,192 @@ def test_generated_dataset_is_reproducible_and_labels_stay_out_of_training(
     assert opened and not any("infos" in k for k in opened)
     assert not hasattr(episodes, "mode") and not hasattr(episodes, "infos")
     assert read_eval_labels(paths[0]) is not None  # evaluation can still read them
+
+
+# ---- LeRobot, the Hugging Face Hub, Minari ----------------------------------------------
+COMMIT = "0123456789abcdef0123456789abcdef01234567"
+
+
+def _said(result: Result) -> str:
+    """stderr with the console's line wrapping undone."""
+    return " ".join(result.stderr.split())
+
+
+@pytest.mark.parametrize("version", ["v2.1", "v3.0"])
+def test_import_lerobot_directory(didi: Didi, store: Path, tmp_path: Path, version: str) -> None:
+    pytest.importorskip("pyarrow")
+    arrays = episode_arrays([5, 7, 4], obs_dim=2)
+    root = write_lerobot(tmp_path / "pusht", arrays, version)
+    result = didi("fetch-data", "my-pusht", "--from", str(root), "--json")
+    assert result.code == 0, result.stderr
+    assert "observation.image (video)" in _said(result)  # what was left out is said
+    artifact = Store(store).resolve(result.json()["artifact"])
+    got = read_episodes(artifact.file("data.h5"))
+    for key, value in arrays.items():
+        np.testing.assert_array_equal(getattr(got, key), value, err_msg=key)
+    assert artifact.manifest.info["source_format"] == "lerobot"
+    again = didi("fetch-data", "my-pusht", "--from", str(root), "--format", "lerobot", "--json")
+    assert again.json()["reused"] is True
+
+
+def _fake_hub(
+    monkeypatch: pytest.MonkeyPatch, source: Path, cache: Path
+) -> list[dict[str, object]]:
+    """huggingface_hub.snapshot_download copying from ``source`` what the patterns allow
+    into a cache laid out as the Hub's (snapshots/<commit>); records each call."""
+    import fnmatch
+    import shutil
+
+    huggingface_hub = pytest.importorskip("huggingface_hub")
+    calls: list[dict[str, object]] = []
+
+    def snapshot_download(repo_id: str, **kwargs: object) -> str:
+        calls.append({"repo_id": repo_id, **kwargs})
+        patterns = kwargs["allow_patterns"]
+        assert isinstance(patterns, list)
+        target = cache / f"datasets--{repo_id.replace('/', '--')}" / "snapshots" / COMMIT
+        for file in sorted(source.rglob("*")):
+            rel = file.relative_to(source).as_posix()
+            if file.is_file() and any(fnmatch.fnmatch(rel, p) for p in patterns):
+                (target / rel).parent.mkdir(parents=True, exist_ok=True)
+                shutil.copy(file, target / rel)
+        return str(target)
+
+    monkeypatch.setattr(huggingface_hub, "snapshot_download", snapshot_download)
+    return calls
+
+
+def test_hub_dataset_downloads_meta_and_data_only(
+    didi: Didi, store: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    pytest.importorskip("pyarrow")
+    arrays = episode_arrays([6, 4, 5], obs_dim=2)  # lerobot/pusht: the agent's x, y only
+    source = write_lerobot(tmp_path / "hub", arrays, "v3.0")
+    (source / "videos" / "observation.image" / "chunk-000").mkdir(parents=True)
+    (source / "videos" / "observation.image" / "chunk-000" / "file-000.mp4").write_bytes(b"x")
+    calls = _fake_hub(monkeypatch, source, tmp_path / "hf-cache")
+    result = didi("fetch-data", "lerobot/pusht", "--json")
+    assert result.code == 0, result.stderr
+    assert calls == [
+        {
+            "repo_id": "lerobot/pusht",
+            "repo_type": "dataset",
+            "revision": None,
+            "allow_patterns": ["meta/*", "data/*"],
+        }
+    ]
+    snapshot = tmp_path / "hf-cache" / "datasets--lerobot--pusht" / "snapshots" / COMMIT
+    assert not (snapshot / "videos").exists()
+    assert result.json()["artifact"] == "dataset/lerobot-pusht@v1"
+    artifact = Store(store).resolve("dataset/lerobot-pusht")
+    assert artifact.manifest.parents[0].ref == f"hf://datasets/lerobot/pusht@{COMMIT}"
+    got = read_episodes(artifact.file("data.h5"))
+    np.testing.assert_array_equal(got.actions, arrays["actions"])
+    assert got.episode_ends.tolist() == [6, 10, 15]
+    # 2-d states do not fit didi's Push-T (5-d): no env, and the reason is said
+    assert artifact.manifest.info["env"] is None
+    assert (
+        "names didi/PushT-legacy-v0, but the env's observations have 5 columns, the data's 2"
+        in _said(result)
+    )
+    # the registry's alias fetches the same Hub dataset into the same artifact name
+    alias = didi("fetch-data", "lerobot-pusht", "--json")
+    assert alias.code == 0, alias.stderr
+    assert alias.json()["artifact"] == "dataset/lerobot-pusht@v1" and alias.json()["reused"]
+
+
+def test_hub_pusht_with_full_state_gets_didis_env(
+    didi: Didi, store: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    pytest.importorskip("pyarrow")
+    arrays = episode_arrays([4, 4], obs_dim=5)
+    _fake_hub(monkeypatch, write_lerobot(tmp_path / "hub", arrays, "v2.1"), tmp_path / "cache")
+    result = didi("fetch-data", "lerobot/pusht", "--set", "revision=v2.1", "--json")
+    assert result.code == 0, result.stderr
+    artifact = Store(store).resolve(result.json()["artifact"])
+    assert artifact.manifest.info["env"] == "didi/PushT-legacy-v0"
+    assert artifact.manifest.config["revision"] == "v2.1"
+
+
+def test_hub_without_huggingface_hub(
+    didi: Didi, store: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setitem(sys.modules, "huggingface_hub", None)  # import now fails
+    result = didi("fetch-data", "lerobot/pusht", "--json")
+    assert_clean_failure(result, ExitCode.USAGE, 'pip install "didi-cli[lerobot]"')
+    assert result.json()["artifact"] is None
+    assert store_files(store) == {}
+
+
+def test_hub_unreachable(
+    didi: Didi, store: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    constants = pytest.importorskip("huggingface_hub.constants")
+    monkeypatch.setattr(constants, "ENDPOINT", "http://127.0.0.1:9")  # nothing listens there
+    monkeypatch.setattr(constants, "HF_HUB_CACHE", str(tmp_path / "hf-cache"))
+    result = didi("fetch-data", "lerobot/pusht")
+    assert_clean_failure(result, ExitCode.NETWORK, "cannot reach the Hugging Face Hub")
+    assert "didi fetch-data lerobot/pusht --from DIR" in _said(result)
+    assert store_files(store) == {}
+
+
+@pytest.mark.parametrize("extra", [("--format", "minari"), ()])
+def test_minari_id_not_downloaded(
+    didi: Didi, store: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, extra: tuple[str, ...]
+) -> None:
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    result = didi("fetch-data", "D4RL/door/human-v2", *extra)
+    assert_clean_failure(result, ExitCode.DATA, "run `minari download D4RL/door/human-v2`")
+
+
+def test_minari_arrow_from_the_minari_root_with_its_env(
+    didi: Didi, store: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    pytest.importorskip("pyarrow")
+    arrays = episode_arrays([5, 7, 4], obs_dim=5)
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    write_minari_arrow(tmp_path / "minari" / "test" / "toy" / "arrow-v0", arrays, refs=(-1.0, 3.0))
+    result = didi("fetch-data", "test/toy/arrow-v0", "--json")
+    assert result.code == 0, result.stderr
+    artifact = Store(store).resolve("dataset/test-toy-arrow-v0")
+    assert artifact.manifest.info["env"] == "didi/PushT-v0"  # rollouts need no --env
+    notes = artifact.manifest.info["notes"]
+    assert (notes["ref_min_score"], notes["ref_max_score"]) == (-1.0, 3.0)
+    starts = [0, 5, 12]
+    returns = np.add.reduceat(arrays["rewards"].astype(np.float64), starts)
+    expected = 100 * (returns - -1.0) / 4.0
+    assert result.json()["metrics"]["normalized_score_mean"] == round(float(expected.mean()), 4)
+    got = read_episodes(artifact.file("data.h5"))
+    np.testing.assert_array_equal(got.observations, arrays["observations"])
+
+
+def test_minari_env_didi_cannot_build_is_left_out(didi: Didi, store: Path, tmp_path: Path) -> None:
+    pytest.importorskip("pyarrow")
+    root = write_minari_arrow(tmp_path / "m", episode_arrays([3, 3]), env_id="AdroitHandDoor-v1")
+    result = didi("fetch-data", "door", "--from", str(root), "--json")
+    assert result.code == 0, result.stderr
+    assert Store(store).resolve("dataset/door").manifest.info["env"] is None
+    assert "the source names AdroitHandDoor-v1, but didi cannot build it" in _said(result)
+
+
+@pytest.mark.parametrize("fmt", ["d4rl", "minari", "zarr", "lerobot"])
+def test_missing_from_path_is_not_found_in_every_format(
+    didi: Didi, store: Path, tmp_path: Path, fmt: str
+) -> None:
+    missing = str(tmp_path / "nowhere")
+    result = didi("fetch-data", "x", "--from", missing, "--format", fmt, "--json")
+    assert_clean_failure(result, ExitCode.DATA, f"file not found: {missing}")
+
+
+def test_reward_less_d4rl_and_a_pickle(didi: Didi, store: Path, tmp_path: Path) -> None:
+    arrays = episode_arrays([4, 5])
+    del arrays["rewards"]
+    result = didi("fetch-data", "norew", "--from", str(write_d4rl(tmp_path / "n.hdf5", arrays)))
+    assert result.code == 0, result.stderr
+    assert "no rewards" in _said(result)
+    got = read_episodes(Store(store).resolve("dataset/norew").file("data.h5"))
+    assert got.episode_ends.tolist() == [4, 9] and not got.rewards.any()
+    pickled = tmp_path / "data.hdf5"
+    pickled.write_bytes(pickle.dumps({"observations": [0.0]}))
+    bad = didi("fetch-data", "pkl", "--from", str(pickled))
+    assert_clean_failure(bad, ExitCode.DATA, "is not a readable HDF5 file (it is a Python pickle)")

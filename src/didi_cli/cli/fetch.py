@@ -45,16 +45,22 @@ def _show_config(value: bool) -> None:
 
 def fetch_data(
     name: Annotated[
-        str | None, typer.Argument(help="Dataset name from datasets.toml (see --list).")
+        str | None,
+        typer.Argument(
+            help="Dataset name from datasets.toml (see --list), a Minari id, or a Hugging "
+            "Face Hub LeRobot dataset (OWNER/NAME, e.g. lerobot/pusht)."
+        ),
     ] = None,
     from_: Annotated[
         Path | None,
         typer.Option(
-            "--from", help="Import a local copy: D4RL HDF5, Minari directory, zarr dir or zip."
+            "--from",
+            help="Import a local copy: D4RL HDF5, Minari or LeRobot directory, zarr dir or zip.",
         ),
     ] = None,
     fmt: Annotated[
-        str | None, typer.Option("--format", help="d4rl | minari | zarr (detected when left out).")
+        str | None,
+        typer.Option("--format", help="d4rl | minari | zarr | lerobot (detected when left out)."),
     ] = None,
     env: Annotated[
         str | None, typer.Option("--env", help="Simulator id the data belongs to.")

@@ -1,9 +1,13 @@
-"""HTTP(S) downloads that resume, verify and never leave a half file under the final name.
+"""HTTP(S) downloads that resume, verify and never leave a half file under the final name,
+and Hugging Face Hub snapshots.
 
 Bytes go to ``<name>.part``; a later call resumes it with a Range request. Only a file
 whose sha256 matches is renamed to ``<name>``. Entries without a known sha256 record the
 digest of their first download (trust on first use) in ``sha256.json`` beside the files,
 and later downloads are checked against it.
+
+Hub datasets go through ``huggingface_hub`` (imported only then) into its own cache
+(``HF_HOME``), which LeRobot shares: files already there are not downloaded again.
 """
 
 from __future__ import annotations
@@ -11,6 +15,7 @@ from __future__ import annotations
 import http.client
 import json
 import os
+import re
 import urllib.error
 import urllib.parse
 import urllib.request
@@ -18,7 +23,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from didi_cli.errors import IntegrityError, NetworkError
+from didi_cli.errors import IntegrityError, NetworkError, UsageError, first_line
 from didi_cli.store import sha256_file
 
 Progress = Callable[[int, int | None], None]  # (bytes so far, total bytes or None)
@@ -127,3 +132,63 @@ def _fetch_to_part(url: str, part: Path, *, from_hint: str, progress: Progress |
 
 def _host(url: str) -> str:
     return urllib.parse.urlparse(url).netloc or url
+
+
+@dataclass(frozen=True)
+class HubSnapshot:
+    path: Path  # the snapshot directory in the Hugging Face cache
+    commit: str  # the commit it holds, or the revision asked for where the path hides it
+
+
+def hub_snapshot(
+    repo_id: str, *, revision: str | None, patterns: list[str], from_hint: str
+) -> HubSnapshot:
+    """The files of Hub dataset ``repo_id`` that match ``patterns`` (and no others),
+    downloaded into the Hugging Face cache, or found there.
+
+    ``from_hint`` says how to import a copy fetched some other way; it is named in the
+    error when the Hub cannot be reached.
+    """
+    try:
+        import huggingface_hub
+        from huggingface_hub import errors
+    except ImportError:
+        raise UsageError(
+            f"fetching {repo_id} from the Hugging Face Hub needs huggingface_hub, "
+            "which is not installed",
+            hint='pip install "didi-cli[lerobot]"',
+        ) from None
+    try:
+        path = huggingface_hub.snapshot_download(
+            repo_id, repo_type="dataset", revision=revision, allow_patterns=patterns
+        )
+    except errors.RevisionNotFoundError:
+        raise UsageError(
+            f"the Hub dataset {repo_id} has no revision '{revision}'",
+            hint="name a branch, tag or commit it has with --set revision=...",
+        ) from None
+    except errors.GatedRepoError:
+        raise NetworkError(
+            f"the Hub dataset {repo_id} is gated",
+            hint="accept its terms on huggingface.co and log in with `hf auth login`",
+        ) from None
+    except errors.RepositoryNotFoundError:
+        raise UsageError(
+            f"unknown dataset '{repo_id}': not in datasets.toml, nor a dataset on the "
+            "Hugging Face Hub",
+            hint="check the name (a private dataset needs `hf auth login`; a Minari id "
+            "needs `minari download ID` first)",
+        ) from None
+    except errors.HFValidationError as exc:
+        raise UsageError(
+            f"'{repo_id}' is not a Hub dataset id ({first_line(exc)})",
+            hint="write it as OWNER/NAME, or see `didi fetch-data --list`",
+        ) from None
+    except OSError as exc:  # offline, refused, timed out, 5xx: all OSError in huggingface_hub
+        reason = first_line(exc).removeprefix("Got: ")
+        raise NetworkError(
+            f"cannot reach the Hugging Face Hub for {repo_id} ({reason})", hint=from_hint
+        ) from None
+    found = Path(str(path))
+    commit = found.name if re.fullmatch(r"[0-9a-f]{40}", found.name) else revision or "main"
+    return HubSnapshot(path=found, commit=commit)

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-import os
+import hashlib
+import re
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -12,29 +13,47 @@ import numpy as np
 from pydantic import Field
 
 from didi_cli import config as cfg
-from didi_cli.data.download import Progress, download
+from didi_cli.data.download import Progress, download, hub_snapshot
 from didi_cli.data.episodes import Episodes, EvalLabels, write_episodes
 from didi_cli.data.importers import FORMATS, Imported, import_path
+from didi_cli.data.lerobot import HUB_ENVS, HUB_PATTERNS, is_lerobot
+from didi_cli.data.minari import minari_root
 from didi_cli.data.registry import DatasetEntry, load_registry
 from didi_cli.data.stats import summarize
-from didi_cli.errors import IntegrityError, UsageError
-from didi_cli.store import Artifact, Parent, Store, check_name, sha256_tree
+from didi_cli.errors import DataError, IntegrityError, UsageError, first_line
+from didi_cli.store import Artifact, Parent, Store, check_name, sha256_file, sha256_tree
 from didi_cli.version import __version__
 
+__all__ = ["Fetched", "ImportConfig", "artifact_name", "fetch", "minari_root"]
 DATA_FILE = "data.h5"
-_QUIET_NOTES = ("minari_file", "observation_key")  # where the data came from: in the manifest
+# where the data came from and what the source says of itself: in the manifest, not said
+_QUIET_NOTES = (
+    "minari_file",
+    "minari_backend",
+    "minari_dataset_id",
+    "minari_env_id",
+    "observation_key",
+    "lerobot_version",
+    "ref_min_score",
+    "ref_max_score",
+)
 Log = Callable[[str], None]
+_HUB_ID = re.compile(r"[A-Za-z0-9][\w.-]*/[A-Za-z0-9][\w.-]*")  # OWNER/NAME on the Hub
 
 
 class ImportConfig(cfg.Config):
     """Options of an import or download (``--set`` keys)."""
 
     format: str | None = Field(
-        default=None, description="d4rl, minari or zarr (default: detected from the file)"
+        default=None,
+        description="d4rl, minari, zarr or lerobot (default: detected from the file)",
     )
     env: str | None = Field(default=None, description="the simulator the data comes from")
     member: str | None = Field(
         default=None, description="zarr: the store's folder inside a directory or archive"
+    )
+    revision: str | None = Field(
+        default=None, description="Hub datasets: the branch, tag or commit (default: main)"
     )
 
 
@@ -45,12 +64,9 @@ class Fetched:
 
 
 def artifact_name(name: str) -> str:
-    """Minari ids (mujoco/halfcheetah/medium-v0) become one store name."""
+    """Minari ids (mujoco/halfcheetah/medium-v0) and Hub ids (lerobot/pusht) become one
+    store name (mujoco-halfcheetah-medium-v0, lerobot-pusht)."""
     return check_name(name.strip("/").replace("/", "-"))
-
-
-def minari_root() -> Path:
-    return Path(os.environ.get("MINARI_DATASETS_PATH") or Path.home() / ".minari" / "datasets")
 
 
 def fetch(
@@ -68,24 +84,24 @@ def fetch(
     download_progress: Progress | None = None,
     episode_progress: Callable[[int, int], None] | None = None,
 ) -> Fetched:
-    """Generates, downloads or imports dataset ``name`` and publishes ``dataset/<name>``."""
+    """Generates, downloads or imports dataset ``name`` and publishes ``dataset/<name>``.
+
+    A name that is not in the registry may be a Minari id found in the Minari root, or a
+    Hugging Face Hub dataset id (``OWNER/NAME``, a LeRobot dataset) to download.
+    """
     entry = load_registry().get(name)
+    artifact_name(name)  # a name that cannot be stored is refused before any download
     if fmt is not None and fmt not in FORMATS:
         raise UsageError(f"unknown format '{fmt}'", hint=f"use one of: {', '.join(FORMATS)}")
+    hub = entry.hub_id if entry is not None and from_path is None else None  # to download
     if entry is None and from_path is None:
-        if "/" in name and (minari_root() / name).is_dir():
-            from_path = minari_root() / name
-        else:
-            raise UsageError(
-                f"unknown dataset '{name}'",
-                hint="see `didi fetch-data --list`, or import a local copy with --from PATH",
-            )
+        from_path, hub = _unlisted(name, fmt)
     if entry is not None and entry.format == "generated" and from_path is None:
         return _generate(store, entry, seed, config_file, sets, force, log, episode_progress)
     if seed is not None and (entry is None or entry.format != "generated"):
         log(f"note: --seed has no effect on '{name}' (it is not generated)")
     preset = {
-        "format": entry.format if entry else None,
+        "format": entry.format if entry else "lerobot" if hub else None,
         "env": entry.env if entry else None,
         "member": entry.member if entry else None,
     }
@@ -98,7 +114,11 @@ def fetch(
         sets=sets,
         overrides={"format": fmt, "env": env},
     )
-    if from_path is not None:
+    if conf.revision is not None and hub is None:
+        log(f"note: revision has no effect on '{name}' (it is not a Hub dataset)")
+    if hub is not None:
+        parent, imported = _import_hub(hub, conf, log)
+    elif from_path is not None:
         parent, imported = _import_local(from_path, entry, conf)
     else:
         assert entry is not None and entry.url is not None
@@ -119,14 +139,16 @@ def fetch(
             )
         parent = Parent(ref=entry.url, sha256=got.sha256, role="source")
         imported = import_path(got.path, conf.format, member=conf.member)
+    env_id = conf.env or _source_env(imported, hub or name)
     for key, note in imported.notes.items():
         if key not in _QUIET_NOTES:  # what the import changed or assumed is said out loud
             log(f"note: {key.replace('_', ' ')}: {note}")
-    config = {"source": parent.ref, **conf.model_dump(mode="json")}
+    # the resolved format: detected or named, the same source makes the same config
+    config = {"source": parent.ref, **conf.model_dump(mode="json"), "format": imported.format}
     existing = _reusable(store, artifact_name(name), config, [parent], force, log)
     if existing is not None:
         return Fetched(existing, reused=True)
-    episodes = _with_rewards(imported, conf.env, log)
+    episodes = _with_rewards(imported, env_id, log)
     return _publish(
         store,
         artifact_name(name),
@@ -136,11 +158,101 @@ def fetch(
         [parent],
         {
             "description": entry.description if entry else f"imported from {parent.ref}",
-            "env": conf.env,
+            "env": env_id,
+            "source_format": imported.format,
             "notes": imported.notes,
         },
         log,
     )
+
+
+def _unlisted(name: str, fmt: str | None) -> tuple[Path | None, str | None]:
+    """(a local Minari copy, a Hub id) for a name the registry does not hold."""
+    if "/" in name and (minari_root() / name).is_dir():
+        return minari_root() / name, None
+    if "/" in name and (fmt == "minari" or name.count("/") > 1):
+        raise DataError(
+            f"Minari dataset '{name}' is not in {minari_root()}",
+            hint=f"run `minari download {name}` (or set MINARI_DATASETS_PATH to where it is), "
+            "then this command again",
+        )
+    if _HUB_ID.fullmatch(name) and fmt in (None, "lerobot"):
+        return None, name
+    raise UsageError(
+        f"unknown dataset '{name}'",
+        hint="see `didi fetch-data --list`, or import a local copy with --from PATH",
+    )
+
+
+def _import_hub(repo_id: str, conf: ImportConfig, log: Log) -> tuple[Parent, Imported]:
+    """A LeRobot dataset from the Hub: its meta/ and data/ (never the videos)."""
+    hint = (
+        f"check the connection, or download its meta/ and data/ elsewhere (`hf download "
+        f"{repo_id} --repo-type dataset --include 'meta/*' 'data/*' --local-dir DIR`) "
+        f"and run `didi fetch-data {repo_id} --from DIR`"
+    )
+    log(f"fetching {repo_id} from the Hugging Face Hub (meta/ and data/ only)")
+    snapshot = hub_snapshot(repo_id, revision=conf.revision, patterns=HUB_PATTERNS, from_hint=hint)
+    if not is_lerobot(snapshot.path):
+        raise DataError(
+            f"the Hub dataset {repo_id} has no meta/info.json: it is not a LeRobot dataset",
+            hint="didi fetches LeRobot datasets from the Hub; import others with --from PATH",
+        )
+    imported = import_path(snapshot.path, "lerobot")
+    ref = f"hf://datasets/{repo_id}@{snapshot.commit}"
+    return Parent(ref=ref, sha256=_digest(snapshot.path, "lerobot"), role="source"), imported
+
+
+def _digest(path: Path, fmt: str) -> str:
+    """sha256_tree of what the import read: of a LeRobot directory, meta/ and data/ only
+    (its videos can be gigabytes that didi never opens)."""
+    if fmt != "lerobot" or not path.is_dir():
+        return sha256_tree(path)
+    digest = hashlib.sha256()
+    files = sorted(p for part in ("meta", "data") for p in (path / part).rglob("*") if p.is_file())
+    for file in files:
+        digest.update(file.relative_to(path).as_posix().encode() + b"\0")
+        digest.update(sha256_file(file).encode())
+    return digest.hexdigest()
+
+
+def _source_env(imported: Imported, name: str) -> str | None:
+    """The simulator the source names (Minari's env_spec, a known Hub dataset's) when
+    didi can build it and the data fits it; else None, with a note that says why."""
+    candidate = imported.env or HUB_ENVS.get(name)
+    if candidate is None:
+        return None
+    misfit = _env_misfit(candidate, imported.episodes)
+    if misfit is None:
+        imported.notes["env"] = f"{candidate} (named by the source)"
+        return candidate
+    imported.notes["env"] = (
+        f"the source names {candidate}, but {misfit}; stored without an env (rollouts need --env)"
+    )
+    return None
+
+
+def _env_misfit(env_id: str, episodes: Episodes) -> str | None:
+    """Why ``env_id`` cannot run this data here, or None when it can."""
+    from didi_cli.envs import make, simulable
+
+    if not simulable(env_id):
+        return "didi cannot build it here (not a Gymnasium id it knows, or not installed)"
+    try:
+        env = make(env_id)
+    except Exception as exc:  # an env's constructor may raise anything
+        return f"it cannot be built here ({type(exc).__name__}: {first_line(exc)})"
+    try:
+        spaces = {"observations": env.observation_space, "actions": env.action_space}
+        data = {"observations": episodes.obs_dim, "actions": episodes.act_dim}
+        for key, space in spaces.items():
+            shape = getattr(space, "shape", None)
+            width = int(np.prod(shape)) if shape else None
+            if width != data[key]:
+                return f"the env's {key} have {width} columns, the data's {data[key]}"
+    finally:
+        env.close()
+    return None
 
 
 def _import_local(
@@ -148,7 +260,7 @@ def _import_local(
 ) -> tuple[Parent, Imported]:
     path = path.expanduser()
     imported = import_path(path, conf.format, member=conf.member)
-    digest = sha256_tree(path)
+    digest = _digest(path, imported.format)
     # A single file in the upstream format is the upstream file: it must match its digest.
     same_kind = path.is_file() and entry is not None and path.suffix == Path(entry.filename).suffix
     if same_kind and entry is not None and entry.sha256 and digest != entry.sha256:
@@ -244,6 +356,20 @@ def _reusable(
     return latest
 
 
+def _source_scores(episodes: Episodes, notes: dict[str, Any]) -> dict[str, float]:
+    """Normalised scores from the source's own reference returns (Minari's ref_min_score
+    and ref_max_score), scaled as D4RL's: 0 is the random policy, 100 the expert."""
+    low, high = notes.get("ref_min_score"), notes.get("ref_max_score")
+    if not (isinstance(low, float) and isinstance(high, float) and high > low):
+        return {}
+    returns = np.add.reduceat(episodes.rewards.astype(np.float64), episodes.episode_starts)
+    score = 100.0 * (returns - low) / (high - low)
+    return {
+        "normalized_score_mean": round(float(score.mean()), 4),
+        "normalized_score_median": round(float(np.median(score)), 4),
+    }
+
+
 def _publish(
     store: Store,
     name: str,
@@ -255,6 +381,8 @@ def _publish(
     log: Log,
 ) -> Fetched:
     metrics, stats = summarize(episodes, labels, info.get("env"))
+    if "normalized_score_mean" not in metrics:
+        metrics.update(_source_scores(episodes, info.get("notes") or {}))
     with store.draft("dataset", name) as draft:
         write_episodes(draft.dir / DATA_FILE, episodes, labels)
         draft.config = config

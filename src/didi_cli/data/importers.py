@@ -1,12 +1,14 @@
 """Importers from the formats people have on disk into canonical Episodes.
 
-- D4RL-layout HDF5 (observations, actions, rewards, terminals, timeouts at the root)
-- Minari dataset directories (data/main_data.hdf5 with episode_<i> groups)
+- D4RL-layout HDF5 (observations, actions, terminals, timeouts and usually rewards at the
+  root)
+- Minari dataset directories, HDF5 or Arrow backend (see ``didi_cli.data.minari``)
+- LeRobot dataset directories, format v2.x or v3.0 (see ``didi_cli.data.lerobot``)
 - Diffusion-Policy zarr stores (data/state|obs, data/action, meta/episode_ends), as a
   directory or a zip archive
 
-Rewards may be absent in the source (zarr); the importer then says so and the caller
-derives them from the simulator or stores zeros.
+Rewards may be absent in the source (zarr, some D4RL files and LeRobot datasets); the
+importer then says so and the caller derives them from the simulator or stores zeros.
 """
 
 from __future__ import annotations
@@ -18,7 +20,6 @@ import zipfile
 import zlib
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -33,62 +34,99 @@ from didi_cli.data.episodes import (
     read_h5_array,
     validate,
 )
+from didi_cli.data.imported import Imported, flat_rows
+from didi_cli.data.lerobot import import_lerobot, is_lerobot
+from didi_cli.data.minari import import_minari, is_minari
+from didi_cli.data.sniff import is_hdf5, is_npz, not_format, require_hdf5
 from didi_cli.errors import DataError, UsageError, first_line
 
-FORMATS = ("d4rl", "minari", "zarr")
-
-
-@dataclass
-class Imported:
-    episodes: Episodes
-    has_rewards: bool
-    notes: dict[str, Any] = field(default_factory=dict)
+__all__ = [
+    "FORMATS",
+    "Imported",
+    "detect_format",
+    "flat_rows",
+    "import_d4rl",
+    "import_lerobot",
+    "import_minari",
+    "import_path",
+    "import_zarr",
+]
+FORMATS = ("d4rl", "minari", "zarr", "lerobot")
 
 
 def detect_format(path: Path) -> str:
-    """Guesses the format of a local copy from its structure, not its name."""
-    if not path.exists():
-        raise DataError(f"file not found: {path}", hint="check the --from path")
+    """Guesses the format of a local copy from its structure and bytes, not its name."""
+    _exists(path)
     if path.is_dir():
+        if is_lerobot(path):
+            return "lerobot"
+        if is_minari(path):
+            return "minari"
         if _find_zarr_root(path) is not None:
             return "zarr"
-        if _find_minari_file(path) is not None:
-            return "minari"
         raise DataError(
-            f"{path} is neither a zarr store nor a Minari dataset directory",
-            hint="point --from at the store or dataset directory, or name it with --format",
+            f"{path} is none of: a LeRobot dataset (meta/info.json), a Minari dataset "
+            "(data/metadata.json) or a zarr store",
+            hint="point --from at the dataset's own directory, or name it with --format",
         )
-    if zipfile.is_zipfile(path):
+    if not is_hdf5(path) and zipfile.is_zipfile(path):
+        if is_npz(path):
+            raise not_format(path, "a format didi imports")
         return "zarr"
+    require_hdf5(path)
     with open_h5(path) as f:
         return "minari" if any(k.startswith("episode_") for k in f) else "d4rl"
 
 
 def import_path(path: Path, fmt: str | None = None, *, member: str | None = None) -> Imported:
+    """Reads ``path`` in format ``fmt`` (detected when None)."""
+    _exists(path)
     fmt = fmt or detect_format(path)
     if fmt == "d4rl":
-        return import_d4rl(path)
-    if fmt == "minari":
-        return import_minari(path)
-    if fmt == "zarr":
-        return import_zarr(path, member=member)
-    raise UsageError(f"unknown format '{fmt}'", hint=f"use one of: {', '.join(FORMATS)}")
+        imported = import_d4rl(path)
+    elif fmt == "minari":
+        imported = import_minari(path)
+    elif fmt == "zarr":
+        imported = import_zarr(path, member=member)
+    elif fmt == "lerobot":
+        imported = import_lerobot(path)
+    else:
+        raise UsageError(f"unknown format '{fmt}'", hint=f"use one of: {', '.join(FORMATS)}")
+    imported.format = fmt
+    return imported
+
+
+def _exists(path: Path) -> None:
+    if not path.exists():
+        raise DataError(f"file not found: {path}", hint="check the --from path")
 
 
 # ---- D4RL ------------------------------------------------------------------------------
 def import_d4rl(path: Path) -> Imported:
+    """A D4RL-layout HDF5 file. Without 'rewards' it imports as reward-less data."""
+    if path.is_dir():
+        raise DataError(
+            f"{path} is a directory, not a D4RL HDF5 file",
+            hint="pass the .hdf5 file, or leave --format out to detect the directory's format",
+        )
+    require_hdf5(path)
     notes: dict[str, Any] = {}
     source = str(path)
     with open_h5(path) as f:
-        missing = [k for k in ("observations", "actions", "rewards", "terminals") if k not in f]
+        missing = [k for k in ("observations", "actions", "terminals") if k not in f]
         if missing:
             raise DataError(
                 f"{path} lacks the key(s) {', '.join(missing)}",
-                hint="a D4RL file holds observations, actions, rewards, terminals (and timeouts)",
+                hint="a D4RL file holds observations, actions, terminals, timeouts, rewards",
             )
         obs = flat_rows(read_h5_array(f, "observations", source=source), "observations", notes)
         act = flat_rows(read_h5_array(f, "actions", source=source), "actions", notes)
-        rew = read_h5_array(f, "rewards", source=source).astype(np.float32).reshape(-1)
+        has_rewards = "rewards" in f
+        rew = (
+            read_h5_array(f, "rewards", source=source).astype(np.float32).reshape(-1)
+            if has_rewards
+            else np.zeros(obs.shape[0], dtype=np.float32)
+        )
         term = read_h5_array(f, "terminals", source=source).astype(bool).reshape(-1)
         if "timeouts" in f:
             tout = read_h5_array(f, "timeouts", source=source).astype(bool).reshape(-1)
@@ -106,98 +144,7 @@ def import_d4rl(path: Path) -> Imported:
         notes["trailing_episode"] = "the last episode was unterminated; closed as a timeout"
     episodes = Episodes(observations=obs, actions=act, rewards=rew, terminals=term, timeouts=tout)
     validate(episodes, source=source)
-    return Imported(episodes=episodes, has_rewards=True, notes=notes)
-
-
-def flat_rows(array: np.ndarray, name: str, notes: dict[str, Any]) -> np.ndarray:
-    """(N, D) float32 rows; an array of more dimensions per step is flattened, and the
-    import says so (the layout of each row is then the user's to know)."""
-    array = np.asarray(array, dtype=np.float32)
-    if array.ndim == 1:
-        return array.reshape(-1, 1)
-    if array.ndim > 2:
-        flat = array.reshape(array.shape[0], -1)
-        notes[f"{name}_flattened"] = (
-            f"stored as {tuple(array.shape[1:])} per step; flattened to {flat.shape[1]} columns"
-        )
-        return flat
-    return array
-
-
-# ---- Minari ----------------------------------------------------------------------------
-def _find_minari_file(path: Path) -> Path | None:
-    for candidate in (path / "data" / "main_data.hdf5", path / "main_data.hdf5"):
-        if candidate.is_file():
-            return candidate
-    return None
-
-
-def import_minari(path: Path) -> Imported:
-    file = path if path.is_file() else _find_minari_file(path)
-    if file is None:
-        raise DataError(
-            f"{path} holds no Minari data (data/main_data.hdf5)", hint="check the --from path"
-        )
-    observations, actions, rewards, terminated = [], [], [], []
-    notes: dict[str, Any] = {"minari_file": str(file)}
-    with open_h5(file) as f:
-        numbered = {}
-        for k in f:
-            if k.startswith("episode_"):
-                index = k.removeprefix("episode_")
-                if not index.isdigit():
-                    raise DataError(
-                        f"{file}: '{k}' is not an episode_<number> group",
-                        hint="the Minari file is damaged: download it again",
-                    )
-                numbered[int(index)] = k
-        keys = [numbered[i] for i in sorted(numbered)]
-        if not keys:
-            raise DataError(f"{file} holds no episode_<i> groups", hint="is this a Minari dataset?")
-        for key in keys:
-            group = f[key]
-            if not hasattr(group, "keys"):
-                raise DataError(f"{file}: {key} is not a group", hint="the Minari file is damaged")
-            for needed in ("observations", "actions", "rewards", "terminations", "truncations"):
-                if needed not in group:
-                    raise DataError(
-                        f"{file}: {key} lacks '{needed}'", hint="the Minari file is incomplete"
-                    )
-            if not hasattr(group["observations"], "shape"):
-                raise DataError(
-                    f"{file}: {key} has dictionary observations",
-                    hint="didi needs flat array observations; flatten them first",
-                )
-            where = f"{file}: {key}"
-            obs = read_h5_array(group, "observations", source=where)
-            act = read_h5_array(group, "actions", source=where)
-            obs, act = flat_rows(obs, "observations", notes), flat_rows(act, "actions", notes)
-            steps = act.shape[0]
-            if steps == 0:
-                raise DataError(
-                    f"{file}: {key} is empty", hint="remove empty episodes from the source"
-                )
-            if obs.shape[0] == steps + 1:
-                obs = obs[:-1]  # Minari stores the final observation too
-            elif obs.shape[0] != steps:
-                raise DataError(
-                    f"{file}: {key} has {obs.shape[0]} observations for {steps} actions",
-                    hint="Minari episodes hold T+1 observations for T actions",
-                )
-            rew = read_h5_array(group, "rewards", source=where).astype(np.float32).reshape(-1)
-            done = read_h5_array(group, "terminations", source=where).astype(bool).reshape(-1)
-            if rew.shape[0] != steps or done.shape[0] != steps:
-                raise DataError(
-                    f"{file}: {key} has mismatched lengths (actions {steps}, "
-                    f"rewards {rew.shape[0]}, terminations {done.shape[0]})",
-                    hint="every per-step array needs one row per action",
-                )
-            observations.append(obs)
-            actions.append(act)
-            rewards.append(rew)
-            terminated.append(bool(done[-1]))
-    episodes = from_episode_list(observations, actions, rewards, terminated, source=str(file))
-    return Imported(episodes=episodes, has_rewards=True, notes=notes)
+    return Imported(episodes=episodes, has_rewards=has_rewards, notes=notes, format="d4rl")
 
 
 # ---- zarr (Diffusion Policy) -----------------------------------------------------------
@@ -227,9 +174,7 @@ def _zarr_dir(path: Path, member: str | None) -> Iterator[Path]:
         yield found
         return
     if not zipfile.is_zipfile(path):
-        raise DataError(
-            f"{path} is neither a zarr directory nor a zip archive", hint="check the --from path"
-        )
+        raise not_format(path, "a zarr directory or zip archive")
     with tempfile.TemporaryDirectory(prefix="didi-zarr-") as tmp:
         try:
             _extract(path, Path(tmp))
@@ -390,4 +335,4 @@ def import_zarr(path: Path, *, member: str | None = None) -> Imported:
         source=source,
     )
     notes["observation_key"] = obs_key
-    return Imported(episodes=episodes, has_rewards=rew is not None, notes=notes)
+    return Imported(episodes=episodes, has_rewards=rew is not None, notes=notes, format="zarr")

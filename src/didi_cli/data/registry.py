@@ -12,7 +12,8 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from didi_cli.errors import DataError, UsageError
 from didi_cli.store import valid_name
 
-Format = Literal["zarr", "d4rl", "minari", "generated"]
+Format = Literal["zarr", "d4rl", "minari", "lerobot", "generated"]
+HUB_SCHEME = "hf://datasets/"  # a url of this scheme names a Hugging Face Hub dataset
 
 
 class DatasetEntry(BaseModel):
@@ -34,7 +35,16 @@ class DatasetEntry(BaseModel):
             raise ValueError("a generated dataset needs 'generator'")
         if self.format != "generated" and not self.url:
             raise ValueError("a downloaded dataset needs 'url'")
+        if self.format == "lerobot" and not str(self.url).startswith(HUB_SCHEME):
+            raise ValueError(f"a lerobot dataset's url is {HUB_SCHEME}OWNER/NAME")
         return self
+
+    @property
+    def hub_id(self) -> str | None:
+        """OWNER/NAME of a Hugging Face Hub dataset, for a url of the hf:// scheme."""
+        if self.url is None or not self.url.startswith(HUB_SCHEME):
+            return None
+        return self.url.removeprefix(HUB_SCHEME).strip("/")
 
     @property
     def filename(self) -> str:
