@@ -551,6 +551,54 @@ CASES: dict[str, Case] = {
     "finetune zero tasks": Case(
         _of("finetune", "skills/push-t-mix", "--task", "push-t", "--tasks", "0"), USAGE, "--tasks"
     ),
+    # export
+    "export unknown format": Case(
+        lambda p: ["export", "skills/push-t-mix", "--format", "pickle", "--out", str(p.tmp / "x")],
+        USAGE,
+        "unknown export format",
+    ),
+    "export missing skills": Case(
+        lambda p: ["export", "skills/nope", "--out", str(p.tmp / "x")], STORE, "no artifact"
+    ),
+    "export a prior": Case(
+        lambda p: ["export", "prior/push-t-mix", "--out", str(p.tmp / "x")],
+        USAGE,
+        "not a skills artifact",
+    ),
+    "export garbage policy": Case(
+        lambda p: ["export", "skills/garbage-policy", "--out", str(p.tmp / "x")],
+        STORE,
+        "not a weights file",
+    ),
+    "export out is a file": Case(
+        lambda p: ["export", "skills/push-t-mix", "--out", str(_text(p.tmp, "f", b"x"))],
+        USAGE,
+        "is a file",
+    ),
+    "export out unwritable": Case(
+        _of("export", "skills/push-t-mix", "--out", "/sys/didi-export"), USAGE, "cannot write"
+    ),
+    "export out nowhere": Case(
+        _of("export", "skills/push-t-mix", "--out", "/nonexistent/dir/out"), USAGE, "--out"
+    ),
+    "export onnx to the hub": Case(
+        lambda p: [
+            "export",
+            "skills/push-t-mix",
+            "--format",
+            "onnx",
+            "--hub-repo",
+            "a/b",
+            "--out",
+            str(p.victim / "x"),
+        ],
+        USAGE,
+        "pushes the safetensors export",
+    ),
+    "export bad hub repo": Case(
+        _of("export", "skills/push-t-mix", "--hub-repo", "../../victim"), USAGE, "Hub repository"
+    ),
+    "export nowhere to": Case(_of("export", "skills/push-t-mix"), USAGE, "nowhere to export"),
     # list, show, doctor, the root
     "list a kind that escapes": Case(_of("list", "../x"), USAGE, "invalid artifact kind"),
     "show missing": Case(_of("show", "skills/nope"), STORE, "no artifact"),
@@ -599,4 +647,5 @@ def test_the_battery_is_large_and_covers_every_command(tmp_path: Path) -> None:
         "list",
         "show",
         "doctor",
+        "export",
     } <= commands

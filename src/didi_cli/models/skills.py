@@ -86,10 +86,9 @@ class SkillPolicy(nn.Module):
             dim=-1,
         )
         out = self.net(x, cond)
-        if self.residual:
-            offsets = torch.zeros_like(out)
-            offsets[:, :, : self.obs_dim] = state[:, None, :]
-            out = out + offsets
+        if self.residual:  # out of place: a traced copy (didi export) keeps B free
+            states = out[:, :, : self.obs_dim] + state[:, None, :]
+            out = torch.cat([states, out[:, :, self.obs_dim :]], dim=-1)
         first = torch.cat([state, out[:, 0, self.obs_dim :]], dim=-1)[:, None, :]
         return torch.cat([first, out[:, 1:]], dim=1)
 

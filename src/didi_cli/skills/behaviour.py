@@ -4,9 +4,12 @@ planner (``didi_cli.skills.planner``) acts behind the same interface."""
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import numpy.typing as npt
 import torch
+from torch import nn
 
 from didi_cli.envs import action_bounds, simulable
 from didi_cli.errors import UsageError
@@ -46,8 +49,8 @@ class Behaviour:
         states themselves, as at an episode's start); read where ``history`` > 1."""
         raise NotImplementedError
 
-    def past_observations(self, past: npt.ArrayLike | None, batch: int) -> torch.Tensor | None:
-        """``past`` as normalised tensor rows, shape-checked (None where not read)."""
+    def past_tensor(self, past: npt.ArrayLike | None, batch: int) -> torch.Tensor | None:
+        """``past`` as raw tensor rows on the device, shape-checked (None where not read)."""
         if self.history <= 1 or past is None:
             return None
         p = torch.as_tensor(np.asarray(past, dtype=np.float32), device=self.device)
@@ -57,11 +60,7 @@ class Behaviour:
                 f"past observations must be {want}, got {tuple(p.shape)}",
                 hint="pass the observations before each state, oldest first",
             )
-        return self.normalize_observations(p)
-
-    def normalize_observations(self, obs: torch.Tensor) -> torch.Tensor:
-        """Raw observations (..., obs_dim) in the units the model reads."""
-        raise NotImplementedError
+        return p
 
     def observations(self, obs: npt.ArrayLike) -> torch.Tensor:
         """(B, obs_dim) raw states as a tensor on the device, shape-checked."""
@@ -150,13 +149,11 @@ class Skills(Behaviour):
         self.history = policy.history
         self.obs_dim, self.act_dim, self.horizon = policy.obs_dim, policy.act_dim, policy.horizon
         self.env_id, self.execute = env_id, execute
+        self.module = SkillsModule(self.policy, self.executor)  # the same weights, one forward
 
     @property
     def num_skills(self) -> int:
         return 1 if isinstance(self.policy, MixturePolicy) else self.policy.num_skills
-
-    def normalize_observations(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.policy.normalize_state(obs)
 
     @torch.no_grad()
     def plan_batch(
@@ -164,12 +161,60 @@ class Skills(Behaviour):
     ) -> Array:
         o = self.observations(obs)
         z = self.skill_vectors(skill, o.shape[0])
-        state = self.policy.normalize_state(o)
-        before = self.past_observations(past, o.shape[0])
+        return self.module.plan(o, z, self.past_tensor(past, o.shape[0])).cpu().numpy()
+
+    def as_module(self) -> SkillsModule:
+        """``act`` as a torch module (the one ``didi export`` writes): ``module(obs, skill,
+        past=None)`` with obs (B, obs_dim) raw, skill (B, K) vectors or (B,) indices, and
+        past (B, history - 1, obs_dim) raw where history > 1 -> (B, act_dim) raw actions,
+        unclipped, all tensors on the module's device (this one's). A copy in eval mode:
+        moving or training it leaves these skills as they are."""
+        executor = copy.deepcopy(self.executor) if self.executor is not None else None
+        return SkillsModule(copy.deepcopy(self.policy), executor).to(self.device).eval()
+
+
+class SkillsModule(nn.Module):
+    """``Skills.act`` as a module: raw observations (B, obs_dim), skill (B, K) vectors or
+    (B,) indices, and for ``history`` > 1 past (B, history - 1, obs_dim) raw observations
+    before each state, oldest first (None: the state itself, as at an episode's start)
+    -> (B, act_dim) raw actions, unclipped. Tensors on the module's device.
+
+    A mixture imitation has one skill (K = 1) and reads no skill: it acts by its likeliest
+    mode, as ``act`` does.
+    """
+
+    def __init__(
+        self, policy: SkillPolicy | MixturePolicy, executor: InverseDynamics | None = None
+    ) -> None:
+        super().__init__()
+        self.policy, self.executor = policy, executor
+        self.mixture = isinstance(policy, MixturePolicy)
+        self.obs_dim, self.act_dim, self.horizon = policy.obs_dim, policy.act_dim, policy.horizon
+        self.history = policy.history
+        self.num_skills = 1 if self.mixture else policy.num_skills
+
+    def plan(
+        self, obs: torch.Tensor, skill: torch.Tensor, past: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """The whole plan: (B, H, obs_dim + act_dim) raw, as ``Skills.plan_batch``."""
+        normalizer = self.policy.normalizer
+        state = normalizer.normalize_leading(obs)
+        before = normalizer.normalize_leading(past) if past is not None else None
         if isinstance(self.policy, MixturePolicy):  # the mode the data likeliest continues with
             segment = self.policy.likeliest(state, before)
         else:
-            segment = self.policy(state, z, before)
+            segment = self.policy(state, self.skill_vectors(skill), before)
         if self.executor is not None:  # the actions that head for the plan's states
             segment = self.executor.execute(segment)
-        return self.policy.normalizer.unnormalize(segment).cpu().numpy()
+        return normalizer.unnormalize(segment)
+
+    def skill_vectors(self, skill: torch.Tensor) -> torch.Tensor:
+        """(B,) indices as one-hot rows; (B, K) vectors as they are."""
+        if skill.dtype in (torch.int64, torch.int32):
+            return nn.functional.one_hot(skill.long(), self.num_skills).float()
+        return skill
+
+    def forward(
+        self, obs: torch.Tensor, skill: torch.Tensor, past: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        return self.plan(obs, skill, past)[:, 0, self.obs_dim :]

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from didi_cli.errors import UsageError
+from didi_cli.errors import StoreError, UsageError, first_line
 from didi_cli.models.diffusion import DiffusionPrior, PriorConfig
 from didi_cli.models.skills import (
     Discriminator,
@@ -16,13 +16,21 @@ from didi_cli.models.skills import (
 )
 from didi_cli.models.vae import TrajectoryVAE
 from didi_cli.models.weights import load_into
-from didi_cli.skills.behaviour import Behaviour, Skills
+from didi_cli.skills.behaviour import Behaviour, Skills, SkillsModule
 from didi_cli.skills.config import (
     PlannerConfig,
     SkillConfig,
     SkillsRecord,
     prior_record,
     skills_record,
+)
+from didi_cli.skills.hub import (
+    HUB_PREFIX,
+    check_files,
+    is_export,
+    needs_package,
+    pull_from_hub,
+    read_config,
 )
 from didi_cli.skills.planner import DiffuserPlanner
 from didi_cli.store import Artifact, Store
@@ -101,12 +109,18 @@ def load_policy(artifact: Artifact) -> SkillPolicy | MixturePolicy:
 def load_executor(artifact: Artifact) -> InverseDynamics | None:
     """The inverse-dynamics executor, or None where the skills act by the plan's own
     actions (act_by = "plan")."""
-    r = record_of(artifact)
-    if r.act_by != "inverse-dynamics":
+    idm = build_executor(record_of(artifact))
+    if idm is None:
         return None
-    idm = InverseDynamics(r.obs_dim, r.act_dim, r.idm_lookahead)
     load_into(idm, artifact.file(INVERSE_DYNAMICS_FILE))
     return idm.eval()
+
+
+def build_executor(r: SkillsRecord) -> InverseDynamics | None:
+    """The (untrained) executor of skills with these settings, or None (act_by = plan)."""
+    if r.act_by != "inverse-dynamics":
+        return None
+    return InverseDynamics(r.obs_dim, r.act_dim, r.idm_lookahead)
 
 
 def load_discriminator(artifact: Artifact) -> Discriminator:
@@ -182,6 +196,51 @@ def open_behaviour(store: Store, artifact: Artifact, device: str = "cpu") -> Beh
 
 def load_skills(ref: str, store: str | Path | None = None, device: str = "cpu") -> Behaviour:
     """Loads ``skills/name[@vN]`` (or an artifact directory path) from the store: a
-    ``Skills`` library, or a ``DiffuserPlanner`` for a diffuser artifact."""
+    ``Skills`` library, or a ``DiffuserPlanner`` for a diffuser artifact. A directory
+    ``didi export --format safetensors`` wrote, or ``hf://owner/name[@revision]`` (such a
+    directory on the Hugging Face Hub), loads as ``Skills`` too."""
+    if ref.startswith(HUB_PREFIX):
+        return load_export(pull_from_hub(ref), device)
+    if is_export(Path(ref)):
+        return load_export(Path(ref), device)
     st = Store(store)
     return open_behaviour(st, st.resolve(ref), device)
+
+
+def load_export(folder: Path, device: str = "cpu") -> Skills:
+    """The ``Skills`` of a safetensors export: rebuilt from the skills settings its
+    config.json carries, weights checked against their recorded digest."""
+    config = read_config(folder)
+    if config.get("format") != "safetensors":
+        raise UsageError(
+            f"{folder} holds a {config.get('format')} export, which runs without didi",
+            hint=f"load {config.get('weights')} with its runtime, or export safetensors",
+        )
+    if not isinstance(config.get("skills_config"), dict):
+        raise UsageError(
+            f"{folder} was exported from skills built in Python, without their settings",
+            hint="export a skills artifact (didi export skills/NAME)",
+        )
+    needs_package("safetensors")
+    from safetensors import SafetensorError
+    from safetensors.torch import load_file
+
+    r = skills_record(config["skills_config"])
+    module = SkillsModule(build_policy(r, r.obs_dim, r.act_dim, r.horizon), build_executor(r))
+    weights = check_files(folder, config)
+    try:
+        module.load_state_dict(load_file(str(weights)))
+    except (RuntimeError, SafetensorError, OSError) as exc:
+        raise StoreError(
+            f"{weights} is damaged: it does not fit the model config.json describes "
+            f"({first_line(exc)[:200]})",
+            hint="export or download it again",
+        ) from None
+    env = config.get("env_id")
+    return Skills(
+        module.policy,
+        module.executor,
+        env_id=str(env) if env else None,
+        device=device,
+        execute=int(config.get("execute", r.execute)),
+    )
