@@ -6,13 +6,17 @@ from __future__ import annotations
 import fcntl
 import os
 import signal
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
 import torch
 from torch import nn
 
+from didi_cli import progress
 from didi_cli.errors import StoreError, UsageError
+from didi_cli.progress import Advance
 from didi_cli.store import Store
 from didi_cli.train.loop import (
     Diverged,
@@ -167,13 +171,21 @@ def test_a_stop_signal_checkpoints_whole_steps_and_resumes_to_the_same_weights(
         torch.manual_seed(0)
         objective = _Tiny()
 
-        def progress(step: int, total: int, metrics: dict[str, float]) -> None:
-            if step == stop_at:
-                os.kill(os.getpid(), sig)
+        @contextmanager
+        def display(description: str, total: int | None, unit: str) -> Iterator[Advance]:
+            def advance(done: int, metrics: Mapping[str, float] | None = None) -> None:
+                if done == stop_at:
+                    os.kill(os.getpid(), sig)
 
-        with hold_run(directory):
-            train(objective, directory=directory, config={}, steps=steps, checkpoint_every=100,
-                  val_every=100, resume=resume, fresh=False, progress=progress)  # fmt: skip
+            yield advance
+
+        previous = progress.listen(display)
+        try:
+            with hold_run(directory):
+                train(objective, directory=directory, config={}, steps=steps,
+                      checkpoint_every=100, val_every=100, resume=resume, fresh=False)  # fmt: skip
+        finally:
+            progress.listen(previous)
         return objective
 
     whole = run(tmp_path / ".runs" / "prior-whole", 6)

@@ -11,8 +11,8 @@ from pathlib import Path
 import typer
 from rich.markup import escape
 
-from didi_cli.cli import artifacts, doctor, evaluate, fetch, finetune, skill_space, train
-from didi_cli.cli.common import stderr
+from didi_cli.cli import artifacts, doctor, evaluate, export, fetch, finetune, skill_space, train
+from didi_cli.cli.common import bars, forget_piped_ref, stderr
 from didi_cli.errors import DataError, DidiError, ExitCode, UsageError, first_line
 from didi_cli.store import os_error_in, write_failure
 from didi_cli.version import __version__
@@ -53,6 +53,7 @@ app.command("finetune")(finetune.finetune)
 app.command("list")(artifacts.list_artifacts)
 app.command("show")(artifacts.show)
 app.command("doctor")(doctor.doctor)
+app.command("export")(export.export)
 
 
 def main() -> None:
@@ -61,8 +62,10 @@ def main() -> None:
     debug = "--debug" in argv or os.environ.get("DIDI_DEBUG") == "1"
     argv = [a for a in argv if a != "--debug"]
     json_mode = "--json" in argv
+    forget_piped_ref()  # a fresh invocation (tests call main() again in one process)
     try:
-        code = app(args=argv, prog_name="didi", standalone_mode=False)
+        with bars():
+            code = app(args=argv, prog_name="didi", standalone_mode=False)
     except DidiError as exc:
         if debug:
             raise

@@ -67,7 +67,7 @@ def show(
     json_: JsonOpt = False,
 ) -> None:
     """Show one artifact: its manifest, lineage and, for datasets, per-dimension statistics."""
-    artifact = resolve(open_store(store), ref)
+    artifact = resolve(open_store(store, [ref]), ref)
     if verify:
         artifact.verify()
     m = artifact.manifest

@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import sys
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Annotated, Any
@@ -18,23 +19,34 @@ from rich.progress import (
     DownloadColumn,
     MofNCompleteColumn,
     Progress,
+    ProgressColumn,
+    Task,
     TextColumn,
     TimeRemainingColumn,
-    TransferSpeedColumn,
 )
+from rich.table import Column
+from rich.text import Text
 
+from didi_cli import progress
 from didi_cli.errors import StoreError, UsageError
+from didi_cli.progress import Advance
 from didi_cli.store import Artifact, Store, default_root
 
 StoreOpt = Annotated[
     Path | None,
-    typer.Option("--store", help="Artifact store root [env: DIDI_STORE; default: ./artifacts]."),
+    typer.Option(
+        "--store",
+        help="Artifact store root (default: ./artifacts).",
+        envvar="DIDI_STORE",
+        show_envvar=True,
+    ),
 ]
 JsonOpt = Annotated[
     bool,
     typer.Option("--json", help="Print exactly one JSON object on stdout (logs go to stderr)."),
 ]
-SeedOpt = Annotated[int | None, typer.Option("--seed", help="Random seed.")]
+# an option that overrides a config key shows the config's default (tests/cli checks it)
+SeedOpt = Annotated[int | None, typer.Option("--seed", help="Random seed (default: 0).")]
 ConfigOpt = Annotated[
     Path | None,
     typer.Option(
@@ -46,10 +58,16 @@ SetOpt = Annotated[
     list[str] | None, typer.Option("--set", help="Override a config value: key=value (repeatable).")
 ]
 
-StepsOpt = Annotated[
-    int | None, typer.Option("--steps", help="Training steps (total, also on --resume).")
-]
 DeviceOpt = Annotated[str, typer.Option("--device", help="cpu | cuda | auto.")]
+ThreadsOpt = Annotated[
+    int | None,
+    typer.Option(
+        "--threads",
+        help="CPU threads for torch (default: the CPUs not busy now).",
+        envvar="DIDI_THREADS",
+        show_envvar=True,
+    ),
+]
 ResumeOpt = Annotated[
     bool, typer.Option("--resume", help="Continue the interrupted run of this name.")
 ]
@@ -84,9 +102,13 @@ stderr = Console(stderr=True, highlight=False)
 stdout = Console(highlight=False)
 
 
-def open_store(root: Path | None) -> Store:
+def open_store(root: Path | None, refs: Sequence[str] = ()) -> Store:
     """The store of --store, else DIDI_STORE, else ./artifacts; the last is named on stderr
-    (nobody chose it), so that a user finds what was written."""
+    (nobody chose it), so that a user finds what was written. A command that reads a
+    reference from a pipe (``-`` in ``refs``) waits for it first: in a pipeline the line
+    then follows the previous stage's bar instead of landing on it."""
+    if "-" in refs:
+        read_piped_ref()
     store = Store(root if root is not None else default_root())
     if store.root.exists() and not store.root.is_dir():
         raise StoreError(
@@ -98,8 +120,21 @@ def open_store(root: Path | None) -> Store:
     return store
 
 
+_piped: list[str] = []  # standard input is read once; every ``-`` is the same reference
+
+
+def forget_piped_ref() -> None:
+    _piped.clear()
+
+
 def read_piped_ref() -> str:
     """The ``"artifact"`` of the JSON object a previous ``--json`` command printed."""
+    if not _piped:
+        _piped.append(_read_piped_ref())
+    return _piped[0]
+
+
+def _read_piped_ref() -> str:
     if sys.stdin.isatty():
         raise UsageError(
             "reference '-' reads standard input, but it is a terminal",
@@ -138,45 +173,108 @@ def emit_json(obj: dict[str, Any]) -> None:
     sys.stdout.flush()
 
 
+class _Count(ProgressColumn):
+    """done/total, or bytes for a download."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._bytes, self._count = DownloadColumn(), MofNCompleteColumn()
+
+    def render(self, task: Task) -> Text:
+        column = self._bytes if task.fields.get("unit") == "bytes" else self._count
+        return column.render(task)
+
+
+class Bars:
+    """Draws every phase the library reports (``didi_cli.progress``) as a bar on stderr:
+    one live display shared by nested phases, the metrics last so that a narrow terminal
+    cuts them before the count and the ETA."""
+
+    def __init__(self, console: Console | None = None) -> None:
+        self._console = console or stderr
+        self._live: Progress | None = None
+        self._open = 0
+
+    @contextmanager
+    def __call__(self, description: str, total: int | None, unit: str) -> Iterator[Advance]:
+        if self._live is None:
+            self._live = Progress(
+                TextColumn("{task.description}"),
+                BarColumn(bar_width=20),
+                _Count(),
+                TimeRemainingColumn(),
+                TextColumn(
+                    "{task.fields[metrics]}",
+                    table_column=Column(no_wrap=True),
+                ),
+                console=self._console,
+                transient=True,
+                speed_estimate_period=3600.0,  # slow steps still get an ETA
+            )
+            self._live.start()
+        live = self._live
+        self._open += 1
+        task = live.add_task(description, total=total, metrics="", unit=unit)
+        started = False
+
+        # what the description, bar, count and ETA leave of the line: the metrics get it,
+        # cut short, so that a narrow terminal never squeezes the count
+        count = 2 * len(str(total)) + 1 if total else 8
+        room = self._console.width - len(description) - count - 20 - 8 - 5
+
+        def advance(done: int, metrics: Mapping[str, float] | None = None) -> None:
+            nonlocal started
+            text = _metrics(metrics) if metrics else live.tasks[task].fields["metrics"]
+            if len(text) > room:
+                text = text[: max(room - 1, 0)] + "…" if room > 1 else ""
+            if not started:  # a resumed phase starts mid-way: no jump in the speed estimate
+                live.reset(task, completed=done, total=total, metrics=text, unit=unit)
+                started = True
+            else:
+                live.update(task, completed=done, metrics=text)
+
+        try:
+            yield advance
+        finally:
+            live.remove_task(task)
+            self._open -= 1
+            if self._open == 0:
+                live.stop()
+                self._live = None
+
+
+def _metrics(metrics: Mapping[str, float]) -> str:
+    return " ".join(f"{k.split('/')[-1]}={v:.3g}" for k, v in metrics.items())
+
+
 @contextmanager
-def training_bar(description: str) -> Iterator[Callable[[int, int, dict[str, float]], None]]:
-    """Yields update(step, total, metrics): a bar with the latest losses and ETA on a terminal."""
+def bars() -> Iterator[None]:
+    """Bars for the library's phases while a command runs, when stderr is a terminal."""
     if not stderr.is_terminal:
-        yield lambda step, total, metrics: None
+        yield
         return
-    columns = [
-        TextColumn("{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeRemainingColumn(),
-        TextColumn("{task.fields[losses]}"),
-    ]
-    with Progress(*columns, console=stderr, transient=True) as bar:
-        task = bar.add_task(description, total=None, losses="")
-
-        def update(step: int, total: int, metrics: dict[str, float]) -> None:
-            if step % 5 == 0 or step == total:
-                losses = " ".join(f"{k.split('/')[-1]}={v:.4g}" for k, v in metrics.items())
-                bar.update(task, completed=step, total=total, losses=losses)
-
-        yield update
+    previous = progress.listen(Bars())
+    try:
+        yield
+    finally:
+        progress.listen(previous)
 
 
 @contextmanager
 def progress_bar(
     description: str, *, bytes_: bool = False
 ) -> Iterator[Callable[[int, int | None], None]]:
-    """Yields update(done, total). Draws on stderr only when stderr is a terminal."""
-    if not stderr.is_terminal:
-        yield lambda done, total: None
-        return
-    columns = [TextColumn("{task.description}"), BarColumn()]
-    columns += [DownloadColumn(), TransferSpeedColumn()] if bytes_ else [MofNCompleteColumn()]
-    columns.append(TimeRemainingColumn())
-    with Progress(*columns, console=stderr, transient=True) as bar:
-        task = bar.add_task(description, total=None)
+    """Yields update(done, total) for callers that learn the total as they go."""
+    opened: list[Any] = []
+    with contextlib.ExitStack() as stack:
 
         def update(done: int, total: int | None) -> None:
-            bar.update(task, completed=done, total=total)
+            if not opened:
+                opened.append(
+                    stack.enter_context(
+                        progress.phase(description, total, unit="bytes" if bytes_ else "")
+                    )
+                )
+            opened[0](done)
 
         yield update

@@ -39,6 +39,9 @@ def doctor(store: StoreOpt = None, json_: JsonOpt = False) -> None:
             versions[package] = "not installed"
     import torch
 
+    from didi_cli.runtime import thread_choice
+
+    threads, why = thread_choice(None)  # what a command run now would choose
     root = (store if store is not None else default_root()).resolve()
     report = {
         "didi": __version__,
@@ -47,7 +50,8 @@ def doctor(store: StoreOpt = None, json_: JsonOpt = False) -> None:
         "packages": versions,
         "cuda_available": torch.cuda.is_available(),
         "cuda_device": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None,
-        "torch_threads": torch.get_num_threads(),
+        "threads": threads,
+        "threads_why": why,
         "store": str(root),
         "store_artifacts": len(Store(root).list()),
         "MUJOCO_GL": os.environ.get("MUJOCO_GL"),

@@ -17,6 +17,7 @@ from didi_cli.cli.common import (
     SeedOpt,
     SetOpt,
     StoreOpt,
+    ThreadsOpt,
     emit_json,
     open_store,
     resolve,
@@ -24,6 +25,7 @@ from didi_cli.cli.common import (
     stdout,
 )
 from didi_cli.errors import UsageError
+from didi_cli.runtime import set_threads
 
 if TYPE_CHECKING:  # torch loads only when a command runs, not for --help
     from didi_cli.report.publish import Comparison
@@ -44,11 +46,17 @@ def evaluate(
         list[str] | None, typer.Option("--metric", help="Only these metrics (repeatable).")
     ] = None,
     starts: Annotated[
-        str | None, typer.Option("--starts", help="initial | any: where start states come from.")
+        str | None,
+        typer.Option(
+            "--starts", help="initial | any: where start states come from (default: initial)."
+        ),
     ] = None,
-    samples: Annotated[int | None, typer.Option("--samples", help="Start states M.")] = None,
+    samples: Annotated[
+        int | None, typer.Option("--samples", help="Start states M (default: 64).")
+    ] = None,
     episodes: Annotated[
-        int | None, typer.Option("--episodes", help="Closed-loop episodes per skill.")
+        int | None,
+        typer.Option("--episodes", help="Closed-loop episodes per skill (default: 4)."),
     ] = None,
     rollouts: Annotated[
         bool, typer.Option("--rollouts", help="Record the rollouts in the export.")
@@ -61,6 +69,7 @@ def evaluate(
     set_: SetOpt = None,
     store: StoreOpt = None,
     show_config: Annotated[bool, show_config_option(_eval_config)] = False,
+    threads: ThreadsOpt = None,
     json_: JsonOpt = False,
 ) -> None:
     """Measure skills: diversity, discriminability, in-distribution score, rollouts; draw them."""
@@ -73,7 +82,8 @@ def evaluate(
             f"--export {export}: the directory {export.parent} does not exist",
             hint="create it, or export to a path in an existing directory",
         )
-    st = open_store(store)
+    set_threads(threads)
+    st = open_store(store, skills)
     artifacts = [resolve(st, ref) for ref in skills]
     conf = cfg.resolve(
         EvalConfig,

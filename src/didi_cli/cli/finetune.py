@@ -15,12 +15,14 @@ from didi_cli.cli.common import (
     SeedOpt,
     SetOpt,
     StoreOpt,
+    ThreadsOpt,
     emit_json,
     open_store,
     resolve,
     show_config_option,
     stdout,
 )
+from didi_cli.runtime import set_threads
 
 
 def _finetune_config() -> type[BaseModel]:
@@ -32,13 +34,16 @@ def _finetune_config() -> type[BaseModel]:
 def finetune(
     skills: Annotated[str, typer.Argument(help="Skills reference (or - for stdin).")],
     task: Annotated[str, typer.Option("--task", help="push-t | push-f | push-7 [:INDEX].")],
-    mode: Annotated[str | None, typer.Option("--mode", help="rl | il.")] = None,
+    mode: Annotated[str | None, typer.Option("--mode", help="rl | il (default: rl).")] = None,
     episodes: Annotated[
-        int | None, typer.Option("--episodes", help="rl: interactions per task.")
+        int | None, typer.Option("--episodes", help="rl: interactions per task (default: 10).")
     ] = None,
-    demos: Annotated[int | None, typer.Option("--demos", help="il: demonstrations.")] = None,
+    demos: Annotated[
+        int | None, typer.Option("--demos", help="il: demonstrations (default: 1).")
+    ] = None,
     tune: Annotated[
-        str | None, typer.Option("--tune", help="z (default) | policy (default for single).")
+        str | None,
+        typer.Option("--tune", help="z | policy (default: z; policy for a single policy)."),
     ] = None,
     tasks: Annotated[int, typer.Option("--tasks", min=1, help="Tasks in the suite.")] = 50,
     task_seed: Annotated[int, typer.Option("--task-seed", help="Seed of the suite.")] = 0,
@@ -47,6 +52,7 @@ def finetune(
     set_: SetOpt = None,
     store: StoreOpt = None,
     show_config: Annotated[bool, show_config_option(_finetune_config)] = False,
+    threads: ThreadsOpt = None,
     json_: JsonOpt = False,
 ) -> None:
     """Tune only z (policy frozen), or a whole policy, on tasks with obstacles; report success."""
@@ -55,7 +61,8 @@ def finetune(
     from didi_cli.report.publish import publish_finetune
 
     parse_task(task)  # a bad --task is refused before the store is opened
-    st = open_store(store)
+    set_threads(threads)
+    st = open_store(store, [skills])
     artifact = resolve(st, skills)
     single = artifact.manifest.config.get("method") == "single"
     conf = cfg.resolve(

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 from pydantic import BaseModel
@@ -15,6 +15,7 @@ from didi_cli.cli.common import (
     SeedOpt,
     SetOpt,
     StoreOpt,
+    ThreadsOpt,
     emit_json,
     open_store,
     resolve,
@@ -22,11 +23,13 @@ from didi_cli.cli.common import (
     stderr,
     stdout,
 )
+from didi_cli.runtime import set_threads
 
 SkillsArg = Annotated[str, typer.Argument(help="Skills reference (or - for stdin).")]
-EpisodesOpt = Annotated[
-    int | None, typer.Option("--episodes", help="Episodes, one per start state.")
-]
+
+
+def _episodes(default: int) -> Any:
+    return typer.Option("--episodes", help=f"Episodes, one per start state (default: {default}).")
 
 
 def _stitch_config() -> type[BaseModel]:
@@ -40,19 +43,21 @@ def stitch(
     schedule: Annotated[
         str, typer.Option("--schedule", help="SKILL:STEPS,... e.g. 0:40,3:40,0:40.")
     ],
-    episodes: EpisodesOpt = None,
+    episodes: Annotated[int | None, _episodes(16)] = None,
     seed: SeedOpt = None,
     config: ConfigOpt = None,
     set_: SetOpt = None,
     store: StoreOpt = None,
     show_config: Annotated[bool, show_config_option(_stitch_config)] = False,
+    threads: ThreadsOpt = None,
     json_: JsonOpt = False,
 ) -> None:
     """Switch skills mid-episode on a schedule; check each stretch against its skill."""
     from didi_cli.eval.stitch import StitchConfig
     from didi_cli.report.publish import publish_stitch
 
-    st = open_store(store)
+    set_threads(threads)
+    st = open_store(store, [skills])
     artifact = resolve(st, skills)
     conf = cfg.resolve(
         StitchConfig,
@@ -101,19 +106,21 @@ def interpolate(
     from_: Annotated[int, typer.Option("--from", help="Skill A (alpha 0).")],
     to: Annotated[int, typer.Option("--to", help="Skill B (alpha 1).")],
     steps: Annotated[int, typer.Option("--steps", help="Values of alpha from 0 to 1.")] = 5,
-    episodes: EpisodesOpt = None,
+    episodes: Annotated[int | None, _episodes(8)] = None,
     seed: SeedOpt = None,
     config: ConfigOpt = None,
     set_: SetOpt = None,
     store: StoreOpt = None,
     show_config: Annotated[bool, show_config_option(_interpolate_config)] = False,
+    threads: ThreadsOpt = None,
     json_: JsonOpt = False,
 ) -> None:
     """Blend two skills, z = (1 - alpha) z_A + alpha z_B; does the outcome move from A's to B's?"""
     from didi_cli.eval.interpolate import InterpolateConfig
     from didi_cli.report.publish import publish_interpolation
 
-    st = open_store(store)
+    set_threads(threads)
+    st = open_store(store, [skills])
     artifact = resolve(st, skills)
     conf = cfg.resolve(
         InterpolateConfig,

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 from pydantic import BaseModel
@@ -17,16 +17,22 @@ from didi_cli.cli.common import (
     ResumeOpt,
     SeedOpt,
     SetOpt,
-    StepsOpt,
     StoreOpt,
+    ThreadsOpt,
     emit_json,
     open_store,
     resolve,
     show_config_option,
     stdout,
-    training_bar,
 )
+from didi_cli.runtime import set_threads
 from didi_cli.store import Artifact
+
+
+def _steps(default: int) -> Any:
+    return typer.Option(
+        "--steps", help=f"Training steps, in all (also on --resume; default: {default})."
+    )
 
 
 def _report(artifact: Artifact, json_: bool) -> None:
@@ -52,7 +58,7 @@ def _prior_config() -> type[BaseModel]:
 def train_prior(
     dataset: Annotated[str, typer.Option("--dataset", help="Dataset reference (or - for stdin).")],
     name: NameOpt = None,
-    steps: StepsOpt = None,
+    steps: Annotated[int | None, _steps(3000)] = None,
     seed: SeedOpt = None,
     device: DeviceOpt = "auto",
     config: ConfigOpt = None,
@@ -61,6 +67,7 @@ def train_prior(
     fresh: FreshOpt = False,
     store: StoreOpt = None,
     show_config: Annotated[bool, show_config_option(_prior_config)] = False,
+    threads: ThreadsOpt = None,
     json_: JsonOpt = False,
 ) -> None:
     """Train the diffusion prior on dataset segments (publishes prior/NAME); --set model=vae
@@ -68,7 +75,8 @@ def train_prior(
     from didi_cli.models.diffusion import PriorConfig
     from didi_cli.train.prior import train_prior as run
 
-    st = open_store(store)
+    set_threads(threads)
+    st = open_store(store, [dataset])
     data = resolve(st, dataset)
     conf = cfg.resolve(
         PriorConfig,
@@ -76,10 +84,7 @@ def train_prior(
         sets=tuple(set_ or ()),
         overrides={"steps": steps, "seed": seed},
     )
-    with training_bar("train-prior") as bar:
-        artifact = run(
-            st, data, conf, name=name, device=device, resume=resume, fresh=fresh, progress=bar
-        )
+    artifact = run(st, data, conf, name=name, device=device, resume=resume, fresh=fresh)
     _report(artifact, json_)
 
 
@@ -91,9 +96,11 @@ def _skills_config() -> type[BaseModel]:
 
 def train_skills(
     prior: Annotated[str, typer.Option("--prior", help="Prior reference (or - for stdin).")],
-    skills: Annotated[int | None, typer.Option("--skills", help="Number of skills K.")] = None,
+    skills: Annotated[
+        int | None, typer.Option("--skills", help="Number of skills K (default: 4).")
+    ] = None,
     name: NameOpt = None,
-    steps: StepsOpt = None,
+    steps: Annotated[int | None, _steps(1500)] = None,
     seed: SeedOpt = None,
     device: DeviceOpt = "auto",
     config: ConfigOpt = None,
@@ -102,6 +109,7 @@ def train_skills(
     fresh: FreshOpt = False,
     store: StoreOpt = None,
     show_config: Annotated[bool, show_config_option(_skills_config)] = False,
+    threads: ThreadsOpt = None,
     json_: JsonOpt = False,
 ) -> None:
     """Train K diverse skills against a frozen prior (publishes skills/NAME); --set method=
@@ -109,7 +117,8 @@ def train_skills(
     from didi_cli.skills.config import SkillConfig
     from didi_cli.train.didi import train_skills as run
 
-    st = open_store(store)
+    set_threads(threads)
+    st = open_store(store, [prior])
     prior_artifact = resolve(st, prior)
     conf = cfg.resolve(
         SkillConfig,
@@ -117,15 +126,5 @@ def train_skills(
         sets=tuple(set_ or ()),
         overrides={"steps": steps, "seed": seed, "skills": skills},
     )
-    with training_bar("train-skills") as bar:
-        artifact = run(
-            st,
-            prior_artifact,
-            conf,
-            name=name,
-            device=device,
-            resume=resume,
-            fresh=fresh,
-            progress=bar,
-        )
+    artifact = run(st, prior_artifact, conf, name=name, device=device, resume=resume, fresh=fresh)
     _report(artifact, json_)

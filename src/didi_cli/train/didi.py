@@ -47,6 +47,7 @@ from didi_cli.models.skills import (
     SkillPolicy,
 )
 from didi_cli.models.vae import TrajectoryVAE
+from didi_cli.progress import phase
 from didi_cli.skills.config import SkillConfig, SkillsRecord, prior_record
 from didi_cli.skills.load import (
     DISCRIMINATOR_FILE,
@@ -64,7 +65,6 @@ from didi_cli.store import Artifact, Store, check_name
 from didi_cli.train.baselines import ImitationObjective, assign, segment_clusters
 from didi_cli.train.frozen import fit_inverse_dynamics, fit_reward, rate
 from didi_cli.train.loop import (
-    Progress,
     finished_run,
     hold_run,
     publish,
@@ -139,7 +139,11 @@ class DIDIObjective:
             torch.manual_seed(seed)
             chosen = starts[torch.randperm(starts.shape[0], device=starts.device)[:count]]
             repeated = chosen.repeat_interleave(c.bank_samples, dim=0)
-            samples = [self.prior.sample(part, c.bank_steps) for part in repeated.split(1024)]
+            samples = []
+            with phase("prior samples", len(repeated), unit="samples") as advance:
+                for part in repeated.split(1024):
+                    samples.append(self.prior.sample(part, c.bank_steps))
+                    advance(sum(len(x) for x in samples))
         bank = torch.cat(samples).reshape(len(chosen), c.bank_samples, *samples[0].shape[1:])
         return chosen, bank
 
@@ -305,7 +309,6 @@ def train_skills(
     device: str = "auto",
     resume: bool = False,
     fresh: bool = False,
-    progress: Progress | None = None,
 ) -> Artifact:
     """Trains K skills against a frozen prior and publishes ``skills/<name>``."""
     if prior_artifact.manifest.kind != "prior":
@@ -395,7 +398,7 @@ def train_skills(
             val_every=config.val_every,
             resume=resume,
             fresh=fresh,
-            progress=progress,
+            description="train-skills",
         )
         files = {"policy": POLICY_FILE, "discriminator": DISCRIMINATOR_FILE, "reward": REWARD_FILE}
         weights = {files[key]: module.state_dict() for key, module in objective.modules().items()}

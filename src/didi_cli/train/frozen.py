@@ -16,6 +16,7 @@ from didi_cli.data.view import DatasetView
 from didi_cli.errors import UsageError
 from didi_cli.models.normalizer import Normalizer
 from didi_cli.models.skills import InverseDynamics, RewardModel
+from didi_cli.progress import phase
 from didi_cli.train.prior import SegmentBatches
 
 BATCH = 256
@@ -28,16 +29,19 @@ def fit(
     rows: torch.Tensor,
     steps: int,
     generator: torch.Generator,
+    description: str,
 ) -> None:
     """``steps`` Adam steps on ``loss`` of batches drawn from ``rows`` (training-row
     indices) with ``generator``, then freezes ``module``."""
     opt = torch.optim.Adam(module.parameters(), lr=RATE)
-    for _ in range(steps):
-        pick = rows[torch.randint(0, len(rows), (BATCH,), generator=generator).to(rows.device)]
-        value = loss(pick)
-        opt.zero_grad(set_to_none=True)
-        value.backward()
-        opt.step()
+    with phase(description, steps, unit="steps") as advance:
+        for step in range(steps):
+            pick = rows[torch.randint(0, len(rows), (BATCH,), generator=generator).to(rows.device)]
+            value = loss(pick)
+            opt.zero_grad(set_to_none=True)
+            value.backward()
+            opt.step()
+            advance(step + 1)
     module.requires_grad_(False).eval()
 
 
@@ -65,6 +69,7 @@ def fit_reward(
         train_idx,
         steps,
         gen,
+        "reward model",
     )
     with torch.no_grad():
         pred = torch.cat([reward(batches.take(part)) for part in val_idx.split(4096)])
@@ -118,6 +123,7 @@ def fit_inverse_dynamics(
         train_t,
         steps,
         gen,
+        "inverse dynamics",
     )
     with torch.no_grad():
         pred = idm(states[val_t], states[val_l])

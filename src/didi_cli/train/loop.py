@@ -29,7 +29,7 @@ import signal
 import threading
 import time
 import uuid
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -40,6 +40,7 @@ from torch import nn
 
 from didi_cli.errors import DidiError, ExitCode, StoreError, UsageError
 from didi_cli.models.weights import save_torch
+from didi_cli.progress import phase
 from didi_cli.store import Artifact, Store, check_name, writing
 
 CHECKPOINT = "checkpoint.pt"
@@ -73,9 +74,6 @@ class RunResult:
     seconds: float
     run_id: str = ""
     history: list[tuple[int, str, float]] = field(default_factory=list)
-
-
-Progress = Callable[[int, int, dict[str, float]], None]
 
 
 def run_dir(store: Store, kind: str, name: str) -> Path:
@@ -153,7 +151,7 @@ def train(
     resume: bool,
     fresh: bool,
     log_every: int = 25,
-    progress: Progress | None = None,
+    description: str = "training",
 ) -> RunResult:
     """Runs ``objective`` to ``steps`` total steps, resuming from ``directory`` if asked.
 
@@ -195,7 +193,7 @@ def train(
 
         _set_mode(objective, train=True)
         try:
-            with _stop_requests() as asked:
+            with _stop_requests() as asked, phase(description, steps, unit="steps") as advance:
                 while step < steps and not asked:
                     metrics = objective.step(step)
                     _check_finite(metrics, step + 1, ckpt_path, handle)
@@ -214,8 +212,7 @@ def train(
                     if step % checkpoint_every == 0 and step < steps:
                         handle.flush()
                         _save_checkpoint(objective, ckpt_path, step, config)
-                    if progress:
-                        progress(step, steps, final)
+                    advance(step, final)
             if asked:  # SIGINT or SIGTERM: stopped between two steps
                 raise KeyboardInterrupt
         except KeyboardInterrupt:

@@ -16,7 +16,6 @@ from didi_cli.skills.config import PriorRecord
 from didi_cli.skills.load import MODEL_FILE, Prior, build_prior
 from didi_cli.store import Artifact, Store, check_name
 from didi_cli.train.loop import (
-    Progress,
     finished_run,
     hold_run,
     publish,
@@ -117,7 +116,6 @@ def train_prior(
     device: str = "auto",
     resume: bool = False,
     fresh: bool = False,
-    progress: Progress | None = None,
 ) -> Artifact:
     """Trains a prior on ``dataset`` and publishes ``prior/<name>`` (``<dataset>`` for a
     diffusion prior, ``<dataset>-vae`` for a VAE)."""
@@ -162,7 +160,7 @@ def train_prior(
             val_every=config.val_every,
             resume=resume,
             fresh=fresh,
-            progress=progress,
+            description="train-prior",
         )
         metrics = {k: round(v, 6) for k, v in result.final.items()}
         metrics.update(
