@@ -137,6 +137,10 @@ class Artifact:
     def ref(self) -> str:
         return self.manifest.ref
 
+    @property
+    def metrics(self) -> dict[str, float]:
+        return self.manifest.metrics
+
     def has_file(self, name: str) -> bool:
         return name in self.manifest.files
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import pickle
 import subprocess
 import sys
@@ -92,6 +93,47 @@ def test_pusht_human_from_shared_copy(didi: Didi, store: Path) -> None:
     assert episodes.rewards.min() >= 0.0 and episodes.rewards.max() <= 1.0
     assert episodes.rewards.mean() > 0.05
     assert read_eval_labels(artifact.file("data.h5")) is None
+
+
+def test_pusht_human_ships_with_didi_and_imports_offline(
+    didi: Didi, store: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    def no_network(*args: object, **kwargs: object) -> None:
+        raise AssertionError("the bundled copy must not touch the network")
+
+    monkeypatch.setattr("didi_cli.data.fetch.download", no_network)
+    result = didi("fetch-data", "pusht-human", "--json")
+    assert result.code == 0, result.stderr
+    assert "ships with didi" in result.stderr
+    metrics = result.json()["metrics"]
+    assert (metrics["episodes"], metrics["transitions"]) == (206, 25650)
+    artifact = Store(store).resolve("dataset/pusht-human")
+    assert artifact.manifest.parents[0].ref == "didi_cli/data/bundled/pusht-human.hdf5"
+    assert artifact.manifest.config["env"] == "didi/PushT-legacy-v0"
+    assert didi("fetch-data", "pusht-human", "--json").json()["reused"]
+    if SHARED_PUSHT.exists():  # the same episodes as the import of the archive's store
+        bundled = read_episodes(artifact.file("data.h5"))
+        didi("fetch-data", "pusht-human", "--from", str(SHARED_PUSHT), "--name", "x", "--json")
+        zarr = read_episodes(Store(store).resolve("dataset/pusht-human").file("data.h5"))
+        for key in ("observations", "actions", "rewards", "terminals", "timeouts"):
+            assert np.array_equal(getattr(bundled, key), getattr(zarr, key)), key
+
+
+def test_download_asks_for_a_url(didi: Didi, store: Path) -> None:
+    result = didi("fetch-data", "push-t-mix", "--download")
+    assert result.code == ExitCode.USAGE and "--download" in result.stderr
+
+
+def test_the_list_reads_at_any_width(store: Path) -> None:
+    out = subprocess.run(
+        [sys.executable, "-m", "didi_cli", "fetch-data", "--list", "--store", str(store)],
+        capture_output=True, text=True, env={**os.environ, "COLUMNS": "40"}, check=True,
+    ).stdout  # fmt: skip
+    lines = out.splitlines()
+    assert lines[0].startswith("pusht-human") and "ships with didi" in out
+    assert max(len(line) for line in lines) <= 40
+    # the description indented under its name, not a word a line
+    assert any(line.startswith("    206 human Push-T demos") for line in lines)
 
 
 def test_list_registry(didi: Didi, store: Path) -> None:

@@ -22,7 +22,7 @@ app = typer.Typer(
     help="Diverse, controllable skills from label-free offline behaviour data (DIDI).\n\n"
     "Add --debug anywhere to see full tracebacks.",
     no_args_is_help=True,
-    add_completion=False,
+    add_completion=True,
     pretty_exceptions_enable=False,
     context_settings={"help_option_names": ["-h", "--help"]},
 )

@@ -7,7 +7,8 @@ from typing import Annotated
 
 import typer
 from rich.markup import escape
-from rich.table import Column, Table
+from rich.padding import Padding
+from rich.text import Text
 
 from didi_cli.cli.common import (
     ConfigOpt,
@@ -71,6 +72,12 @@ def fetch_data(
     force: Annotated[
         bool, typer.Option("--force", help="Publish a new version even if an identical one exists.")
     ] = False,
+    download: Annotated[
+        bool,
+        typer.Option(
+            "--download", help="Download from the dataset's url even where a copy ships with didi."
+        ),
+    ] = False,
     seed: SeedOpt = None,
     config: ConfigOpt = None,
     set_: SetOpt = None,
@@ -104,6 +111,7 @@ def fetch_data(
             config_file=config,
             sets=tuple(set_ or ()),
             force=force,
+            download_copy=download,
             log=lambda msg: stderr.print(escape(msg)),
             download_progress=dl,
             episode_progress=eps,
@@ -141,13 +149,10 @@ def _list(store: Store, json_: bool) -> None:
             }
         )
         return
-    table = Table(
-        Column("name", no_wrap=True),
-        Column("format", no_wrap=True),
-        Column("env", no_wrap=True),
-        "stored",
-        "description",
-    )
+    # a name line and an indented description: readable at any terminal width, where a
+    # five-column table wraps the description a word per line below 80 columns
     for e in registry.values():
-        table.add_row(e.name, e.format, e.env or "", "yes" if e.name in have else "", e.description)
-    stdout.print(table)
+        where = "ships with didi" if e.bundled else e.format
+        facts = ", ".join(x for x in (where, e.env, "in the store" if e.name in have else "") if x)
+        stdout.print(f"[bold]{escape(e.name)}[/bold]  [dim]{escape(facts)}[/dim]")
+        stdout.print(Padding(Text(e.description), (0, 0, 0, 4)))

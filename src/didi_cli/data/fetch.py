@@ -80,6 +80,7 @@ def fetch(
     config_file: Path | None = None,
     sets: tuple[str, ...] = (),
     force: bool = False,
+    download_copy: bool = False,
     log: Log = lambda _: None,
     download_progress: Progress | None = None,
     episode_progress: Callable[[int, int], None] | None = None,
@@ -87,12 +88,19 @@ def fetch(
     """Generates, downloads or imports dataset ``name`` and publishes ``dataset/<name>``.
 
     A name that is not in the registry may be a Minari id found in the Minari root, or a
-    Hugging Face Hub dataset id (``OWNER/NAME``, a LeRobot dataset) to download.
+    Hugging Face Hub dataset id (``OWNER/NAME``, a LeRobot dataset) to download. A
+    dataset with a copy inside didi (``bundled``) imports that copy, offline, unless
+    ``from_path`` or ``download_copy`` asks for another.
     """
     entry = load_registry().get(name)
     artifact_name(name)  # a name that cannot be stored is refused before any download
     if fmt is not None and fmt not in FORMATS:
         raise UsageError(f"unknown format '{fmt}'", hint=f"use one of: {', '.join(FORMATS)}")
+    if download_copy and (entry is None or entry.url is None or from_path is not None):
+        raise UsageError(
+            f"--download fetches a listed dataset from its url; '{name}' has none to use here",
+            hint="leave --download out (or --from out)",
+        )
     hub = entry.hub_id if entry is not None and from_path is None else None  # to download
     if entry is None and from_path is None:
         from_path, hub = _unlisted(name, fmt)
@@ -116,10 +124,16 @@ def fetch(
     )
     if conf.revision is not None and hub is None:
         log(f"note: revision has no effect on '{name}' (it is not a Hub dataset)")
+    bundled = entry.bundled_path if entry is not None and not download_copy else None
     if hub is not None:
         parent, imported = _import_hub(hub, conf, log)
     elif from_path is not None:
         parent, imported = _import_local(from_path, entry, conf)
+    elif bundled is not None:
+        log(f"importing the copy that ships with didi (--download fetches {entry.url})")  # type: ignore[union-attr]
+        imported = import_path(bundled, "d4rl")
+        ref = f"didi_cli/data/bundled/{bundled.name}"  # the same on every machine
+        parent = Parent(ref=ref, sha256=sha256_file(bundled), role="source")
     else:
         assert entry is not None and entry.url is not None
         hint = f"download {entry.url} elsewhere and run `didi fetch-data {name} --from PATH`"

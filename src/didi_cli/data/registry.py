@@ -26,6 +26,8 @@ class DatasetEntry(BaseModel):
     url: str | None = None
     sha256: str = ""
     member: str | None = None
+    # a copy inside the package (didi_cli/data/bundled/), used unless --from or --download
+    bundled: str | None = None
     generator: str | None = None
     params: dict[str, Any] = Field(default_factory=dict)
 
@@ -38,6 +40,10 @@ class DatasetEntry(BaseModel):
         if self.format == "lerobot" and not str(self.url).startswith(HUB_SCHEME):
             raise ValueError(f"a lerobot dataset's url is {HUB_SCHEME}OWNER/NAME")
         return self
+
+    @property
+    def bundled_path(self) -> Path | None:
+        return Path(__file__).resolve().parent / "bundled" / self.bundled if self.bundled else None
 
     @property
     def hub_id(self) -> str | None:
