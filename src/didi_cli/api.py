@@ -98,6 +98,7 @@ def train_prior(
     device: str = "auto",
     resume: bool = False,
     fresh: bool = False,
+    logger: str = "csv",
     config: str | Path | None = None,
     **settings: Any,
 ) -> Artifact:
@@ -107,9 +108,8 @@ def train_prior(
 
     st = _store(store)
     conf = _config(PriorConfig, config, settings)
-    return run(
-        st, _artifact(st, dataset), conf, name=name, device=device, resume=resume, fresh=fresh
-    )
+    data = _artifact(st, dataset)
+    return run(st, data, conf, name=name, device=device, resume=resume, fresh=fresh, logger=logger)
 
 
 def train_skills(
@@ -120,6 +120,7 @@ def train_skills(
     device: str = "auto",
     resume: bool = False,
     fresh: bool = False,
+    logger: str = "csv",
     config: str | Path | None = None,
     **settings: Any,
 ) -> Artifact:
@@ -129,7 +130,16 @@ def train_skills(
 
     st = _store(store)
     conf = _config(SkillConfig, config, settings)
-    return run(st, _artifact(st, prior), conf, name=name, device=device, resume=resume, fresh=fresh)
+    return run(
+        st,
+        _artifact(st, prior),
+        conf,
+        name=name,
+        device=device,
+        resume=resume,
+        fresh=fresh,
+        logger=logger,
+    )
 
 
 def evaluate(

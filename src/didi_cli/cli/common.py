@@ -278,3 +278,27 @@ def progress_bar(
             opened[0](done)
 
         yield update
+
+
+# not a config key: where the curves go changes nothing in a run, so --resume may switch it
+LoggerOpt = Annotated[
+    str,
+    typer.Option(
+        "--logger",
+        help="Also send the metrics to tensorboard | wandb | mlflow (default: csv, the"
+        " artifacts' own files only).",
+        envvar="DIDI_LOGGER",
+        show_envvar=True,
+    ),
+]
+
+
+def watch(store: Store, logger: str) -> None:
+    """Refuses a logger that cannot run, else names once where its curves can be watched
+    (``didi evaluate --logger`` too)."""
+    from didi_cli.train.loggers import require, watch_hint
+
+    require(logger)
+    hint = watch_hint(logger, store.root)
+    if hint:
+        stderr.print(f"[dim]curves: {hint}[/dim]", soft_wrap=True)

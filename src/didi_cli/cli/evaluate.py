@@ -14,6 +14,7 @@ from didi_cli import config as cfg
 from didi_cli.cli.common import (
     ConfigOpt,
     JsonOpt,
+    LoggerOpt,
     SeedOpt,
     SetOpt,
     StoreOpt,
@@ -23,6 +24,7 @@ from didi_cli.cli.common import (
     resolve,
     show_config_option,
     stdout,
+    watch,
 )
 from didi_cli.errors import UsageError
 from didi_cli.runtime import set_threads
@@ -70,12 +72,14 @@ def evaluate(
     store: StoreOpt = None,
     show_config: Annotated[bool, show_config_option(_eval_config)] = False,
     threads: ThreadsOpt = None,
+    logger: LoggerOpt = "csv",
     json_: JsonOpt = False,
 ) -> None:
     """Measure skills: diversity, discriminability, in-distribution score, rollouts; draw them."""
 
     from didi_cli.eval.evaluate import EvalConfig
     from didi_cli.report.publish import context_of, publish_comparison, publish_evaluation
+    from didi_cli.train.loggers import log_evaluation
 
     if export is not None and not export.parent.is_dir():
         raise UsageError(
@@ -94,15 +98,20 @@ def evaluate(
     if rollouts and conf.episodes == 0:
         conf = conf.model_copy(update={"episodes": 4})
     wanted = set(metric) if metric else None
+    watch(st, logger)
     if len(artifacts) > 1:
         if export is not None:
             raise UsageError(
                 "--export writes one skills artifact's behaviour",
                 hint="evaluate the one to export on its own",
             )
-        _print_comparison(publish_comparison(st, artifacts, conf, wanted), json_)
+        done = publish_comparison(st, artifacts, conf, wanted)
+        for skills_artifact, each in zip(artifacts, done.evaluations, strict=True):
+            log_evaluation(logger, st, skills_artifact, each.manifest.metrics)
+        _print_comparison(done, json_)
         return
     evaluation, result = publish_evaluation(st, artifacts[0], conf, wanted, export_to=export)
+    log_evaluation(logger, st, artifacts[0], result.metrics)
     figure = evaluation.path / "skills.png"
     loop = evaluation.path / "closed_loop.png"
     loop_figure = str(loop) if loop.exists() else None

@@ -13,6 +13,7 @@ from didi_cli.cli.common import (
     DeviceOpt,
     FreshOpt,
     JsonOpt,
+    LoggerOpt,
     NameOpt,
     ResumeOpt,
     SeedOpt,
@@ -24,6 +25,7 @@ from didi_cli.cli.common import (
     resolve,
     show_config_option,
     stdout,
+    watch,
 )
 from didi_cli.runtime import set_threads
 from didi_cli.store import Artifact
@@ -68,6 +70,7 @@ def train_prior(
     store: StoreOpt = None,
     show_config: Annotated[bool, show_config_option(_prior_config)] = False,
     threads: ThreadsOpt = None,
+    logger: LoggerOpt = "csv",
     json_: JsonOpt = False,
 ) -> None:
     """Train the diffusion prior on dataset segments (publishes prior/NAME); --set model=vae
@@ -84,7 +87,10 @@ def train_prior(
         sets=tuple(set_ or ()),
         overrides={"steps": steps, "seed": seed},
     )
-    artifact = run(st, data, conf, name=name, device=device, resume=resume, fresh=fresh)
+    watch(st, logger)
+    artifact = run(
+        st, data, conf, name=name, device=device, resume=resume, fresh=fresh, logger=logger
+    )
     _report(artifact, json_)
 
 
@@ -110,6 +116,7 @@ def train_skills(
     store: StoreOpt = None,
     show_config: Annotated[bool, show_config_option(_skills_config)] = False,
     threads: ThreadsOpt = None,
+    logger: LoggerOpt = "csv",
     json_: JsonOpt = False,
 ) -> None:
     """Train K diverse skills against a frozen prior (publishes skills/NAME); --set method=
@@ -126,5 +133,9 @@ def train_skills(
         sets=tuple(set_ or ()),
         overrides={"steps": steps, "seed": seed, "skills": skills},
     )
-    artifact = run(st, prior_artifact, conf, name=name, device=device, resume=resume, fresh=fresh)
+    watch(st, logger)
+    artifact = run(
+        st, prior_artifact, conf, name=name, device=device, resume=resume, fresh=fresh,
+        logger=logger,
+    )  # fmt: skip
     _report(artifact, json_)

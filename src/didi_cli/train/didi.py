@@ -64,6 +64,7 @@ from didi_cli.skills.planner import require_reward
 from didi_cli.store import Artifact, Store, check_name
 from didi_cli.train.baselines import ImitationObjective, assign, segment_clusters
 from didi_cli.train.frozen import fit_inverse_dynamics, fit_reward, rate
+from didi_cli.train.loggers import require as require_logger
 from didi_cli.train.loop import (
     finished_run,
     hold_run,
@@ -309,8 +310,11 @@ def train_skills(
     device: str = "auto",
     resume: bool = False,
     fresh: bool = False,
+    logger: str = "csv",
 ) -> Artifact:
-    """Trains K skills against a frozen prior and publishes ``skills/<name>``."""
+    """Trains K skills against a frozen prior and publishes ``skills/<name>``; ``logger``:
+    where the curves go besides metrics.csv (``didi_cli.train.loggers``)."""
+    require_logger(logger)  # before anything is loaded or written
     if prior_artifact.manifest.kind != "prior":
         raise UsageError(
             f"{prior_artifact.ref} is a {prior_artifact.manifest.kind}, not a prior",
@@ -398,6 +402,7 @@ def train_skills(
             val_every=config.val_every,
             resume=resume,
             fresh=fresh,
+            logger=logger,
             description="train-skills",
         )
         files = {"policy": POLICY_FILE, "discriminator": DISCRIMINATOR_FILE, "reward": REWARD_FILE}

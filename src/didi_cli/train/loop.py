@@ -15,6 +15,10 @@ directory is removed, is recognised as finished instead of being published twice
 
 A step whose metrics are NaN or infinite stops the run before anything is checkpointed
 or published: the last good checkpoint stays.
+
+Besides the CSV, a logger (``didi_cli.train.loggers``: TensorBoard, wandb, MLflow) may get
+the same metrics; it is not part of the run's config, and its files live outside the run
+directory, so they outlive the publish.
 """
 
 from __future__ import annotations
@@ -42,6 +46,7 @@ from didi_cli.errors import DidiError, ExitCode, StoreError, UsageError
 from didi_cli.models.weights import save_torch
 from didi_cli.progress import phase
 from didi_cli.store import Artifact, Store, check_name, writing
+from didi_cli.train.loggers import Logger, Status, open_logger, require
 
 CHECKPOINT = "checkpoint.pt"
 METRICS = "metrics.csv"
@@ -152,8 +157,10 @@ def train(
     fresh: bool,
     log_every: int = 25,
     description: str = "training",
+    logger: str = "csv",
 ) -> RunResult:
-    """Runs ``objective`` to ``steps`` total steps, resuming from ``directory`` if asked.
+    """Runs ``objective`` to ``steps`` total steps, resuming from ``directory`` if asked;
+    ``logger``: where the metrics go besides the CSV (``didi_cli.train.loggers``).
 
     The caller holds the run (``hold_run(directory)``) around this and the publish.
     """
@@ -164,22 +171,64 @@ def train(
             f"an unfinished run is waiting in {directory}",
             hint="add --resume to continue it, or --fresh to discard it and start over",
         )
+    require(logger)  # a missing package refuses the run before anything is written
     # --resume with no checkpoint (killed before the first one) starts the run afresh:
     # a script that always passes --resume gets the same weights either way
     resuming = resume and ckpt_path.exists()
-    with writing(directory.parent):
-        if resuming:
-            start = _load_checkpoint(objective, ckpt_path, config)
-            _truncate_metrics(directory / METRICS, start)
-        else:
-            remove_run(directory)
-            directory.mkdir(parents=True, exist_ok=True)
-            _write_atomic(directory / RUN_FILE, json.dumps({"run_id": uuid.uuid4().hex}) + "\n")
+    if resuming:
+        start = _load_checkpoint(objective, ckpt_path, config)
         run_id = _run_id(directory) or ""
+    else:
+        run_id = uuid.uuid4().hex
+    # opened (wandb and MLflow connect) before the run directory changes: a backend that
+    # cannot be reached leaves an interrupted run as it was
+    store_root = directory.parent.parent  # run_dir: <store>/.runs/<kind>-<name>
+    curves = open_logger(
+        logger, store_root=store_root, run=directory.name, run_id=run_id, start=start
+    )
+    status: Status = "failed"
+    try:
+        with writing(directory.parent):
+            if resuming:
+                _truncate_metrics(directory / METRICS, start)
+            else:
+                remove_run(directory)
+                directory.mkdir(parents=True, exist_ok=True)
+                _write_atomic(directory / RUN_FILE, json.dumps({"run_id": run_id}) + "\n")
+        curves.log_hparams(config)
+        result = _steps(
+            objective, directory, config, curves, start=start, steps=steps,
+            checkpoint_every=checkpoint_every, val_every=val_every, log_every=log_every,
+            description=description,
+        )  # fmt: skip
+        status = "finished"
+    except Interrupted:
+        status = "stopped"
+        raise
+    finally:
+        curves.close(status)
+    result.run_id = run_id
+    return result
+
+
+def _steps(
+    objective: Objective,
+    directory: Path,
+    config: dict[str, Any],
+    curves: Logger,
+    *,
+    start: int,
+    steps: int,
+    checkpoint_every: int,
+    val_every: int,
+    log_every: int,
+    description: str,
+) -> RunResult:
+    """Steps ``start`` to ``steps``: metrics to the CSV and ``curves``, checkpoints."""
+    ckpt_path = directory / CHECKPOINT
     began = time.monotonic()
     final: dict[str, float] = {}
     step = start
-    board = _tensorboard(directory / "tensorboard")
     with writing(directory.parent), (directory / METRICS).open("a", newline="") as handle:
         writer = csv.writer(handle)
         if start == 0:
@@ -187,9 +236,13 @@ def train(
 
         def log(values: dict[str, float]) -> None:
             writer.writerows([step, k, f"{v:.6g}"] for k, v in values.items())
-            if board is not None:
-                for k, v in values.items():
-                    board.add_scalar(k, v, step)
+            curves.log(step, values)
+
+        def save() -> None:
+            # every row logged up to this step is written before the checkpoint that holds it
+            handle.flush()
+            curves.flush()
+            _save_checkpoint(objective, ckpt_path, step, config)
 
         _set_mode(objective, train=True)
         try:
@@ -210,22 +263,18 @@ def train(
                         final.update(val)
                         log(val)
                     if step % checkpoint_every == 0 and step < steps:
-                        handle.flush()
-                        _save_checkpoint(objective, ckpt_path, step, config)
+                        save()
                     advance(step, final)
             if asked:  # SIGINT or SIGTERM: stopped between two steps
                 raise KeyboardInterrupt
         except KeyboardInterrupt:
-            handle.flush()
-            _save_checkpoint(objective, ckpt_path, step, config)
+            save()
             raise Interrupted(
                 f"interrupted at step {step} of {steps}",
                 hint="run the same command with --resume to continue",
             ) from None
-    if board is not None:
-        board.close()
     _set_mode(objective, train=False)
-    return RunResult(directory, step, final, start, time.monotonic() - began, run_id)
+    return RunResult(directory, step, final, start, time.monotonic() - began)
 
 
 @contextmanager
@@ -311,15 +360,6 @@ def hold_run(directory: Path) -> Iterator[None]:
 def _set_mode(objective: Objective, *, train: bool) -> None:
     for module in objective.modules().values():
         module.train(train)
-
-
-def _tensorboard(directory: Path) -> Any:
-    """A SummaryWriter when tensorboard is installed, else None (CSV is always written)."""
-    try:
-        from torch.utils.tensorboard import SummaryWriter
-    except ImportError:
-        return None
-    return SummaryWriter(str(directory))
 
 
 def _save_checkpoint(objective: Objective, path: Path, step: int, config: dict[str, Any]) -> None:
@@ -434,8 +474,6 @@ def publish(
         for file, state in weights.items():
             save_torch({k: v.detach().cpu() for k, v in state.items()}, draft.dir / file)
         shutil.copy(result.run_dir / METRICS, draft.dir / METRICS)
-        if (result.run_dir / "tensorboard").is_dir():
-            shutil.copytree(result.run_dir / "tensorboard", draft.dir / "tensorboard")
         draft.config = config
         draft.parents = parents
         draft.metrics = metrics

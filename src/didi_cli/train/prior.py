@@ -15,6 +15,7 @@ from didi_cli.models.normalizer import Normalizer
 from didi_cli.skills.config import PriorRecord
 from didi_cli.skills.load import MODEL_FILE, Prior, build_prior
 from didi_cli.store import Artifact, Store, check_name
+from didi_cli.train.loggers import require as require_logger
 from didi_cli.train.loop import (
     finished_run,
     hold_run,
@@ -116,12 +117,15 @@ def train_prior(
     device: str = "auto",
     resume: bool = False,
     fresh: bool = False,
+    logger: str = "csv",
 ) -> Artifact:
     """Trains a prior on ``dataset`` and publishes ``prior/<name>`` (``<dataset>`` for a
-    diffusion prior, ``<dataset>-vae`` for a VAE)."""
+    diffusion prior, ``<dataset>-vae`` for a VAE); ``logger``: where the curves go besides
+    metrics.csv (``didi_cli.train.loggers``)."""
     name = check_name(name or dataset.manifest.name + ("-vae" if config.model == "vae" else ""))
     directory = run_dir(store, "prior", name)
     # everything that can refuse the inputs runs before the run's lock and directory exist
+    require_logger(logger)
     dev = resolve_device(device)
     view = open_dataset(dataset, config.val_fraction, config.seed)
     segments = make_segments(view.episodes, config.horizon)
@@ -160,6 +164,7 @@ def train_prior(
             val_every=config.val_every,
             resume=resume,
             fresh=fresh,
+            logger=logger,
             description="train-prior",
         )
         metrics = {k: round(v, 6) for k, v in result.final.items()}
