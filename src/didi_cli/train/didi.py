@@ -62,6 +62,7 @@ from didi_cli.skills.load import (
 )
 from didi_cli.skills.planner import require_reward
 from didi_cli.store import Artifact, Store, check_name
+from didi_cli.train.bank import Bank, BankCache
 from didi_cli.train.baselines import ImitationObjective, assign, segment_clusters
 from didi_cli.train.frozen import fit_inverse_dynamics, fit_reward, rate
 from didi_cli.train.loggers import require as require_logger
@@ -100,7 +101,9 @@ class DIDIObjective:
         val_starts: torch.Tensor,
         reward_batches: tuple[SegmentBatches, torch.Tensor] | None,
         config: SkillConfig,
+        banks: BankCache | None = None,
     ) -> None:
+        self.banks = banks
         self.prior, self.policy, self.disc, self.reward, self.config = (
             prior,
             policy,
@@ -134,7 +137,16 @@ class DIDIObjective:
         self, starts: torch.Tensor, count: int, seed: int
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """(count start states, (count, S, H, D) prior samples), the same for the same seed,
-        so a resumed run regenerates the bank it started with."""
+        so a resumed run regenerates the bank it started with; kept in ``banks`` for the
+        next run on this prior."""
+        c = self.config
+        if self.banks is None:
+            return self._draw_bank(starts, count, seed)
+        key = self.banks.key(starts, count=count, seed=seed, samples=c.bank_samples,
+                             steps=c.bank_steps, device=starts.device.type)  # fmt: skip
+        return self.banks.fetch(key, lambda: self._draw_bank(starts, count, seed), starts.device)
+
+    def _draw_bank(self, starts: torch.Tensor, count: int, seed: int) -> Bank:
         c = self.config
         with torch.random.fork_rng(devices=[starts.device] if starts.is_cuda else []):
             torch.manual_seed(seed)
@@ -378,7 +390,8 @@ def train_skills(
         objective: DIDIObjective | ImitationObjective
         if wanted is not None:
             assert isinstance(policy, SkillPolicy)  # a mixture is an imitation's (single)
-            objective = _didi_objective(prior, policy, view, config, dev)
+            banks = BankCache(store.root / ".banks", prior_artifact.as_parent("prior").sha256)
+            objective = _didi_objective(prior, policy, view, config, dev, banks)
         else:
             objective = _imitation_objective(policy, view, config, dev)
         run_config = SkillsRecord.model_validate(
@@ -489,6 +502,7 @@ def _didi_objective(
     view: DatasetView,
     config: SkillConfig,
     dev: torch.device,
+    banks: BankCache | None = None,
 ) -> DIDIObjective:
     obs_dim, act_dim, horizon = prior.obs_dim, prior.act_dim, prior.config.horizon
     disc = Discriminator(
@@ -522,7 +536,9 @@ def _didi_objective(
             segments.starts[:, None] + np.arange(horizon)[None, :]
         ].mean(axis=1)
         reward_batches = (batches, torch.as_tensor(rewards, device=dev))
-    return DIDIObjective(prior, policy, disc, reward, starts, val_starts, reward_batches, config)
+    return DIDIObjective(
+        prior, policy, disc, reward, starts, val_starts, reward_batches, config, banks
+    )
 
 
 def _imitation_objective(
