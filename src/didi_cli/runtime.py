@@ -23,7 +23,7 @@ def thread_choice(requested: int | None) -> tuple[int, str]:
 
     Torch's own default (every core) is the worst choice on a shared machine, where its
     waiting workers spin on busy cores; on an idle one every core pays for training
-    (results/inference.md, "Threads", measures both with benchmarks/threads.py).
+    (results/runtime.md measures both with benchmarks/threads.py).
     """
     why = "--threads"
     if requested is None and os.environ.get(THREADS_ENV):
