@@ -4,6 +4,7 @@ state-trajectory figure and a clip per skill."""
 
 from __future__ import annotations
 
+import importlib.util
 from collections.abc import Callable
 from pathlib import Path
 
@@ -77,7 +78,10 @@ def test_reward_guided_skills_evaluate_with_scores_figure_and_clips(
     assert "torso" in out["notes"]["rollout_feature_space"]
     folder = Path(out["figure"]).parent
     assert (folder / "skills.png").stat().st_size > 0
-    assert sorted(p.name for p in folder.glob("skill-*.gif")) == ["skill-0.gif", "skill-1.gif"]
+    suffix = "mp4" if importlib.util.find_spec("imageio_ffmpeg") is not None else "gif"
+    clips = [f"skill-0.{suffix}", f"skill-1.{suffix}"]
+    assert sorted(p.name for p in folder.glob("skill-*")) == clips
+    assert sorted(Path(v).name for v in out["videos"]) == clips
 
     single = didi(
         "train-skills",

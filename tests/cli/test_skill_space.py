@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 from collections.abc import Callable
 from pathlib import Path
 
@@ -40,8 +41,11 @@ def test_stitch_reports_each_stretch_and_draws_it(didi: Didi, store: Path, skill
     ]
     assert metrics["episodes_clean"] == sum(clean) / len(clean)
     files = Store(store).resolve(report["artifact"]).manifest.files
-    assert {"stitch.png", "stitch.gif", "report.json"} <= set(files)
-    assert Path(report["video"]).read_bytes()[:6] == b"GIF89a"
+    mp4 = importlib.util.find_spec("imageio_ffmpeg") is not None  # else a GIF, said on stderr
+    video = "stitch.mp4" if mp4 else "stitch.gif"
+    assert {"stitch.png", video, "report.json"} <= set(files)
+    head = Path(report["video"]).read_bytes()[:8]
+    assert head[4:8] == b"ftyp" if mp4 else head[:6] == b"GIF89a"
 
 
 @pytest.mark.parametrize(

@@ -124,6 +124,11 @@ def evaluate(
                 "per_skill": result.per_skill,
                 "figure": str(figure),
                 "closed_loop_figure": loop_figure,
+                "videos": [
+                    str(evaluation.path / name)
+                    for name in evaluation.manifest.files
+                    if name.startswith("skill-") and name.endswith((".mp4", ".gif"))
+                ],
                 "export": str(export) if export else None,
                 "notes": result.notes,
                 **context_of(result),

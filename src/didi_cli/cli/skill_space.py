@@ -76,7 +76,7 @@ def stitch(
                 "episodes": result.episodes,
                 "notes": result.notes,
                 "figure": files.get("stitch.png"),
-                "video": files.get("stitch.gif"),
+                "video": files.get("stitch.mp4") or files.get("stitch.gif"),
             }
         )
         return

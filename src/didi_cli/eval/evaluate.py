@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -28,6 +28,12 @@ from didi_cli.eval.closed_loop import NOTE, STALL_PIXELS, STALL_STEPS, WINDOW, p
 from didi_cli.eval.rollout import ReplanEvery, Rollouts, can_simulate, rollout
 from didi_cli.skills import open_behaviour
 from didi_cli.store import Artifact, Store
+
+# the videos evaluate and stitch write; which "auto" picks is said in the artifact's info
+VideoChoice = Annotated[
+    Literal["auto", "mp4", "gif", "none"],
+    Field(description="videos: mp4 (the video extra), gif, none, or auto: mp4 if it can, else gif"),
+]
 
 METRICS = ("diversity", "multimodality", "discriminability", "in_distribution", "modes", "rollouts")
 
@@ -55,8 +61,12 @@ class EvalConfig(Config):
     )
     replan_every: ReplanEvery = None
     clip_steps: int = Field(
-        default=400, ge=0, description="locomotion: steps in each skill's GIF (0: none)"
+        default=400,
+        ge=0,
+        description="steps of each skill's video: its first closed-loop episodes, whole, "
+        "and the first cut here if longer (0: none)",
     )
+    video: VideoChoice = "auto"
     seed: int = Field(default=0, description="random seed")
 
 

@@ -25,7 +25,7 @@ from didi_cli.config import Config
 from didi_cli.data.view import trained_on
 from didi_cli.errors import UsageError
 from didi_cli.eval import metrics as M
-from didi_cli.eval.evaluate import pick_starts
+from didi_cli.eval.evaluate import VideoChoice, pick_starts
 from didi_cli.eval.rollout import ReplanEvery, Rollouts, episode_limit, require_simulator, rollout
 from didi_cli.skills import Behaviour, open_behaviour
 from didi_cli.store import Artifact, Store
@@ -49,6 +49,7 @@ class StitchConfig(Config):
         default=0.05, ge=0.0, description="too little: this share of the data's typical motion"
     )
     replan_every: ReplanEvery = None
+    video: VideoChoice = "auto"
     seed: int = Field(default=0, description="random seed")
 
 

@@ -18,11 +18,12 @@ from typing import Any
 
 import numpy as np
 
-from didi_cli.envs import locomotion_name, push_shape
+from didi_cli.envs import push_shape
 from didi_cli.eval.compare import COMPARED, Group, compare, flat_metrics
 from didi_cli.eval.evaluate import EvalConfig, Evaluation, evaluate, export
 from didi_cli.eval.interpolate import InterpolateConfig, InterpolateResult, interpolate
 from didi_cli.eval.metrics import FEATURE_SPACE
+from didi_cli.eval.rollout import Rollouts
 from didi_cli.eval.stitch import StitchConfig, StitchResult, stitch
 from didi_cli.finetune.run import FinetuneRun, run_finetune
 from didi_cli.finetune.search import FinetuneConfig
@@ -35,7 +36,7 @@ from didi_cli.report.figures import (
     skills_grid,
     stitch_figure,
 )
-from didi_cli.report.video import replay_frames, write_gif
+from didi_cli.report.video import Format, replay, video_format, write_video
 from didi_cli.skills.load import record_of
 from didi_cli.store import Artifact, Store
 
@@ -55,6 +56,7 @@ def publish_evaluation(
 ) -> tuple[Artifact, Evaluation]:
     """Evaluates ``skills`` and publishes evaluation/NAME (``export_to``: also the
     contract's HDF5 of the generated behaviour)."""
+    fmt = video_format(config.video)  # an mp4 that cannot be written stops here, before work
     result = evaluate(store, skills, config, metrics)
     if export_to is not None:
         export(export_to, result, skills.ref, result.dataset, record_of(skills).obs_dim)
@@ -76,7 +78,7 @@ def publish_evaluation(
                 labels=[_label(p) for p in result.per_skill],
                 title=f"{skills.ref} in closed loop ({result.env_id})",
             )
-        _clips(draft.dir, result, config.clip_steps)
+        _clips(draft.dir, result, config.clip_steps, fmt)
         context = context_of(result)
         report = {
             "metrics": result.metrics,
@@ -114,6 +116,7 @@ def publish_comparison(
 ) -> Comparison:
     """Evaluates each skills artifact (publishing each evaluation), then publishes one
     comparison: a row per (dataset, method), mean and spread over the runs that share it."""
+    video_format(config.video)  # before the first run: an mp4 that cannot be written stops here
     evaluations, results = [], []
     segments: dict[str, tuple[np.ndarray, str | None]] = {}  # each run's plans, for the grid
     for skills in runs:
@@ -142,15 +145,39 @@ def publish_comparison(
     return Comparison(draft.artifact, groups, evaluations)
 
 
-def _clips(folder: Path, result: Evaluation, steps: int) -> None:
-    """Locomotion: a rendered GIF of each skill's first closed-loop episode (every 4th step)."""
+def _clips(folder: Path, result: Evaluation, steps: int, fmt: Format | None) -> None:
+    """Each skill's first closed-loop episodes as a video, skill-{i}.mp4 (or .gif), named
+    in the notes."""
     env = result.env_id
-    if not steps or not result.rollouts or env is None or locomotion_name(env) is None:
+    if fmt is None or not steps or not result.rollouts or env is None:
         return
+    names, fps = [], 0.0
     for i, r in enumerate(result.rollouts):
-        frames = replay_frames(env, r.observations[0, : min(steps, r.lengths[0]) + 1], every=4)
-        if frames:
-            write_gif(folder / f"skill-{i}.gif", frames, fps=12.5)
+        skill = int(result.per_skill[i].get("skill", i))
+        episodes = _first_episodes(r, steps)
+        video = replay(env, episodes, [skill] * len(episodes))
+        if video is None:  # an env that cannot be replayed
+            return
+        names.append(write_video(folder / f"skill-{i}", video, fmt).name)
+        fps = video.fps
+    result.notes["videos"] = (
+        f"{', '.join(names)}: each skill's first closed-loop episodes (up to {steps} steps) "
+        f"in real time, {fps:g} frames a second, framed in the skill's colour"
+    )
+
+
+def _first_episodes(r: Rollouts, steps: int) -> list[np.ndarray]:
+    """The states of whole episodes, in order, while they fit in ``steps`` steps; at least
+    the first, cut at ``steps``."""
+    episodes: list[np.ndarray] = []
+    used = 0
+    for observations, length in zip(r.observations, r.lengths, strict=True):
+        if episodes and used + length > steps:
+            break
+        shown = min(int(length), steps)
+        episodes.append(observations[: shown + 1])
+        used += shown
+    return episodes
 
 
 def _label(info: dict[str, object]) -> str:
@@ -170,7 +197,8 @@ def _label(info: dict[str, object]) -> str:
 def publish_stitch(
     store: Store, skills: Artifact, schedule: str, config: StitchConfig
 ) -> tuple[Artifact, StitchResult]:
-    """Runs the schedule (SKILL:STEPS,...) and publishes stitch/NAME (figure, GIF, report)."""
+    """Runs the schedule (SKILL:STEPS,...) and publishes stitch/NAME (figure, video, report)."""
+    fmt = video_format(config.video)  # an mp4 that cannot be written stops here, before work
     result = stitch(store, skills, schedule, config)
     run = result.rollouts
     observations = [run.observations[e, : run.lengths[e] + 1] for e in range(len(run.lengths))]
@@ -191,10 +219,8 @@ def publish_stitch(
             labels=labels,
             title=f"{skills.ref}: schedule {schedule}",
         )
-        border = [_rgb(s.skill) for s in result.schedule for _ in range(s.steps)]
-        frames = replay_frames(result.env_id, observations[0], border=border, every=2)
-        if frames:
-            write_gif(draft.dir / "stitch.gif", frames, fps=5)
+        if fmt is not None:
+            _stitch_video(draft.dir, result, observations[0], fmt)
         report = {"metrics": result.metrics, "episodes": result.episodes, "notes": result.notes}
         _write_json(draft.dir / "report.json", report)
         draft.config = {
@@ -209,12 +235,17 @@ def publish_stitch(
     return draft.artifact, result
 
 
-def _rgb(skill: int) -> tuple[int, int, int]:
-    """The skill's tab10 colour, as in the figures."""
-    import matplotlib
-
-    r, g, b, _ = matplotlib.colormaps["tab10"](skill % 10)
-    return int(r * 255), int(g * 255), int(b * 255)
+def _stitch_video(folder: Path, result: StitchResult, states: np.ndarray, fmt: Format) -> None:
+    """The first stitched episode as stitch.mp4 (or .gif), named in the notes."""
+    in_control = [s.skill for s in result.schedule for _ in range(s.steps)]
+    video = replay(result.env_id, [states], [in_control])
+    if video is None:  # an env that cannot be replayed
+        return
+    name = write_video(folder / "stitch", video, fmt).name
+    result.notes["video"] = (
+        f"{name}: episode 0 in real time, {video.fps:g} frames a second, framed in the colour "
+        "of the skill in control"
+    )
 
 
 def publish_interpolation(
