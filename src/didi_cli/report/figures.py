@@ -9,6 +9,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+START_FACE, END_FACE, GOAL_EDGE = "#7bc47f", "#9a9a9a", "#2f7d32"
+
 
 def skills_figure(
     path: Path,
@@ -54,11 +56,11 @@ def skills_figure(
                 colour = plt.get_cmap("tab10")(i % 10)
                 # the start pose once; the skills' paths say where each one goes
                 poses = ("start",) if i == 0 else ()
-                _draw_paths(ax, [segments[i, j]], colour, shape, poses=poses)
+                _draw_paths(ax, [segments[i, j]], colour, shape, poses=poses, goal=i == 0)
                 if shape is not None:  # what the skill does from here: the agent's path
                     ax.plot(segments[i, j, :, 0], segments[i, j, :, 1], color=colour, lw=1.6)
             if shape is not None:  # the agent's start, zoomed on the plans
-                ax.plot(*segments[0, j, 0, :2], "o", color="k", ms=4)
+                ax.plot(*segments[0, j, 0, :2], "o", color="k", ms=4, zorder=4)
                 pts = segments[:, j].reshape(-1, segments.shape[-1])
                 xy = np.concatenate([pts[:, 0:2], pts[:, 2:4]])
                 centre = (xy.min(0) + xy.max(0)) / 2
@@ -76,9 +78,11 @@ def skills_figure(
             )
         for row, (kind, paths) in enumerate(panels, start=int(shared)):
             ax = axes[row][i]
-            _draw_paths(ax, paths, colour, shape)
+            _draw_paths(ax, paths, colour, shape, goal=True)
             name = labels[i] if labels else f"skill {i}"
-            ax.set_title(f"{name} ({kind})", fontsize=8)
+            what = "plans from every start" if kind == "plans" else "closed-loop episodes"
+            ax.set_title(f"{name}\n{what}", fontsize=7)
+    _key(fig, k, labels, shape, goal=True)
     return _save(fig, path, title, dpi=90)
 
 
@@ -142,10 +146,11 @@ def skills_grid(
         for i in range(cols):
             ax = axes[r][i]
             if i < segments.shape[0]:
-                _draw_paths(ax, list(segments[i]), plt.get_cmap("tab10")(i % 10), shape)
+                _draw_paths(ax, list(segments[i]), plt.get_cmap("tab10")(i % 10), shape, goal=True)
                 ax.set_title(f"{label} | skill {i}", fontsize=7)
             else:
                 ax.axis("off")
+    _key(fig, cols, None, shape, goal=True)
     return _save(fig, path, title, dpi=80)
 
 
@@ -156,30 +161,82 @@ def _draw_paths(
     shape: str | None,
     *,
     poses: tuple[str, ...] = ("start", "end"),
+    goal: Any = False,
 ) -> None:
+    """Push: the agent's path (thin), the block's (thick), its start and end poses and,
+    with ``goal`` (True: the task's; or a pose), the goal's outline; else the first two
+    state dimensions."""
     from matplotlib.patches import Polygon
 
-    for p in paths:
+    for p in paths:  # paths above the poses: the block moves, its start pose stays drawn
         if shape is not None:
-            ax.plot(p[:, 0], p[:, 1], color=colour, lw=0.5, alpha=0.5)
-            ax.plot(p[:, 2], p[:, 3], color=colour, lw=1.6, alpha=0.8)
+            ax.plot(p[:, 0], p[:, 1], color=colour, lw=0.5, alpha=0.5, zorder=3)
+            ax.plot(p[:, 2], p[:, 3], color=colour, lw=1.6, alpha=0.8, zorder=3)
         else:
-            ax.plot(p[:, 0], p[:, 1], color=colour, lw=1.0, alpha=0.7)
+            ax.plot(p[:, 0], p[:, 1], color=colour, lw=1.0, alpha=0.7, zorder=3)
     if shape is not None:
-        from didi_cli.envs.shapes import outline_world
+        from didi_cli.envs.shapes import GOAL_POSE, outline_world
 
-        drawn = {"start": (paths[0][0], "#7bc47f"), "end": (paths[0][-1], "#9a9a9a")}
+        drawn = {"start": (paths[0][0], START_FACE), "end": (paths[0][-1], END_FACE)}
         for pose, face in (drawn[p] for p in poses):
-            ax.add_patch(
-                Polygon(
-                    outline_world(shape, pose[2:5]), closed=True, fc=face, ec="k", lw=0.5, alpha=0.5
-                )
-            )
+            ax.add_patch(Polygon(outline_world(shape, pose[2:5]), closed=True, fc=face,
+                                 ec="k", lw=0.5, alpha=0.5, zorder=1))  # fmt: skip
+        if goal is not False and goal is not None:
+            where = GOAL_POSE if goal is True else goal
+            outline = outline_world(shape, where)
+            ax.add_patch(Polygon(outline, closed=True, fc="none", ec=GOAL_EDGE, lw=1.0, ls="--",
+                                 zorder=2))  # fmt: skip
         ax.set_xlim(0, 512)
         ax.set_ylim(512, 0)  # image coordinates, as rendered
         ax.set_aspect("equal")
-    ax.set_xticks([])
-    ax.set_yticks([])
+    _edge_axes(ax, workspace=shape is not None)
+
+
+def _edge_axes(ax: Any, *, workspace: bool) -> None:
+    """Ticks and axis names on the left column and the bottom row only: the panels share
+    their axes, and repeating them on every panel crowds the paths out."""
+    spec = ax.get_subplotspec()
+    first_col = spec is None or spec.is_first_col()
+    last_row = spec is None or spec.is_last_row()
+    ticks = [0, 256, 512] if workspace else None
+    for axis, show, name in ((ax.yaxis, first_col, "y"), (ax.xaxis, last_row, "x")):
+        if not show:
+            axis.set_ticks([])
+            continue
+        if ticks is not None:
+            axis.set_ticks(ticks)
+        axis.set_tick_params(labelsize=6)
+        axis.set_label_text(f"{name} (px)" if workspace else f"state[{0 if name == 'x' else 1}]",
+                            fontsize=7)  # fmt: skip
+
+
+def _key(fig: Any, k: int, labels: list[str] | None, shape: str | None, *, goal: bool) -> None:
+    """The figure's legend: a colour per skill, and for Push what each mark means."""
+    import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    handles: list[Any] = [
+        Line2D(
+            [],
+            [],
+            color=plt.get_cmap("tab10")(i % 10),
+            lw=2,
+            label=labels[i] if labels else f"skill {i}",
+        )
+        for i in range(k)
+    ]
+    if shape is not None:
+        handles += [
+            Line2D([], [], color="0.3", lw=0.6, label="agent path"),
+            Line2D([], [], color="0.3", lw=1.8, label="block path"),
+            Patch(fc=START_FACE, ec="k", alpha=0.5, label="block at the start"),
+            Patch(fc=END_FACE, ec="k", alpha=0.5, label="block at the end"),
+        ]
+        if goal:
+            handles.append(Patch(fc="none", ec=GOAL_EDGE, ls="--", label="goal pose"))
+    fig.legend(handles=handles, loc="outside lower center", ncol=min(len(handles), 5),
+               fontsize=7, frameon=False)  # fmt: skip
 
 
 def closed_loop_figure(
@@ -198,9 +255,8 @@ def closed_loop_figure(
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.patches import Polygon
 
-    from didi_cli.envs.shapes import GOAL_POSE, outline_world
+    from didi_cli.envs.shapes import GOAL_POSE
     from didi_cli.eval.closed_loop import max_rewards
 
     k, n = len(rollouts), min(starts, min(len(r.lengths) for r in rollouts))
@@ -211,11 +267,10 @@ def closed_loop_figure(
         for j in range(n):
             ax = axes[j][i]
             goal = r.final_info[j].get("goal_pose", GOAL_POSE)
-            ax.add_patch(Polygon(outline_world(shape, goal), closed=True, fc="none",
-                                 ec="#2f7d32", lw=1.0, ls="--"))  # fmt: skip
-            _draw_paths(ax, [r.observations[j, : r.lengths[j] + 1]], colour, shape)
+            _draw_paths(ax, [r.observations[j, : r.lengths[j] + 1]], colour, shape, goal=goal)
             name = labels[i] if labels else f"skill {i}"
-            ax.set_title(f"{name}, start {j}: best {best[j]:.2f}", fontsize=7)
+            ax.set_title(f"{name}\nstart {j}: best reward {best[j]:.2f}", fontsize=7)
+    _key(fig, k, labels, shape, goal=True)
     return _save(fig, path, title, dpi=90)
 
 
@@ -293,11 +348,13 @@ def stitch_figure(
         ]
         for j, piece in enumerate(pieces):
             colour = plt.get_cmap("tab10")(skills[j] % 10)
-            _draw_paths(ax, [piece], colour, shape)
+            _draw_paths(ax, [piece], colour, shape, goal=True)
             if j:
                 dims = (2, 3) if shape is not None else (0, 1)
-                ax.plot(*piece[0, list(dims)], "o", color="k", ms=3)
+                ax.plot(*piece[0, list(dims)], "o", color="k", ms=3, zorder=4)
         ax.set_title(label, fontsize=8)
+    names = [f"skill {i}" for i in range(max(skills) + 1)]
+    _key(fig, len(names), names, shape, goal=True)
     return _save(fig, path, title, dpi=90)
 
 
