@@ -18,6 +18,7 @@ import numpy.typing as npt
 from pydantic import Field
 
 from didi_cli.errors import StateResetError, UsageError
+from didi_cli.progress import phase
 from didi_cli.skills.controller import Controller, Planning
 
 # every closed-loop command's ``--set replan_every``: None executes the skills' own chunk
@@ -248,30 +249,32 @@ def _run(
         low=low,
         high=high,
     )
-    for t in range(limit):
-        if not alive.any():
-            break
-        if callable(skill):
-            controller.skill = skill(t)
-        # every row is planned for (finished ones from their last state) so that the
-        # plan of each episode depends only on its own states
-        actions = controller.act(all_obs[:, t])
-        if noise is not None:
-            actions = np.clip(actions + noise[:, t], low, high)
-        obs, reward, ended, step_infos = envs.step(actions, alive)
-        live = np.flatnonzero(alive)
-        all_act[live, t], all_obs[live, t + 1], rewards[live, t] = (
-            actions[live],
-            obs[live],
-            reward[live],
-        )
-        lengths[live] = t + 1
-        for i in live.tolist():
-            success[i] |= bool(step_infos[i].get("is_success", False))
-            infos[i] = step_infos[i]
-        held = ~alive  # finished before this step: they hold their last state
-        all_obs[held, t + 1] = all_obs[held, t]
-        alive &= ~ended
+    with phase(f"closed loop, {n} episodes", limit, unit="steps") as advance:
+        for t in range(limit):
+            if not alive.any():
+                break
+            if callable(skill):
+                controller.skill = skill(t)
+            # every row is planned for (finished ones from their last state) so that the
+            # plan of each episode depends only on its own states
+            actions = controller.act(all_obs[:, t])
+            if noise is not None:
+                actions = np.clip(actions + noise[:, t], low, high)
+            obs, reward, ended, step_infos = envs.step(actions, alive)
+            live = np.flatnonzero(alive)
+            all_act[live, t], all_obs[live, t + 1], rewards[live, t] = (
+                actions[live],
+                obs[live],
+                reward[live],
+            )
+            lengths[live] = t + 1
+            for i in live.tolist():
+                success[i] |= bool(step_infos[i].get("is_success", False))
+                infos[i] = step_infos[i]
+            held = ~alive  # finished before this step: they hold their last state
+            all_obs[held, t + 1] = all_obs[held, t]
+            alive &= ~ended
+            advance(t + 1)
     for i in range(n):  # after the last live episode ended
         all_obs[i, lengths[i] + 1 :] = all_obs[i, lengths[i]]
     return Rollouts(all_obs, all_act, rewards, lengths, success, infos)
