@@ -20,13 +20,13 @@ def test_every_stage_is_a_function_over_the_same_store(tmp_path: Path) -> None:
     data = didi.fetch_data("push-t-mix", store=store, episodes=8, seed=3)
     assert data.ref == "dataset/push-t-mix@v1" and data.metrics["episodes"] == 8
     assert data.manifest.config["episodes"] == 8 and data.manifest.config["seed"] == 3
-    prior = didi.train_prior(data, store=store, steps=10, **TINY_PRIOR, **SMALL)
+    prior = didi.train_prior(data, steps=10, **TINY_PRIOR, **SMALL)  # in data's store
     assert prior.ref == "prior/push-t-mix@v1" and prior.metrics["steps"] == 10
     skills = didi.train_skills(
         "prior/push-t-mix", store=store, skills=3, steps=4, **TINY_SKILLS, **SMALL
     )
     assert skills.manifest.config["skills"] == 3
-    report = didi.evaluate(skills, store=store, samples=4, episodes=1, max_steps=8)
+    report = didi.evaluate(skills, samples=4, episodes=1, max_steps=8)
     assert report.ref == "evaluation/push-t-mix@v1"
     assert {"discriminability", "diversity", "success_rate"} <= set(report.metrics)
     stitched = didi.stitch(skills, "0:8,1:8", store=store, episodes=2)

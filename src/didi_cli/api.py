@@ -8,11 +8,12 @@
     report.metrics["discriminability"]
 
 Each stage takes the previous one's artifact (or a reference, ``"prior/push-t-mix"``),
-publishes into ``store`` (default: ``DIDI_STORE``, else ``./artifacts``) exactly what the
-command of the same name publishes, and returns the published ``Artifact`` (its
-``metrics``, ``path``, ``ref``, ``manifest``). Settings are keyword arguments, the keys
-``--show-config`` lists (``train_skills(prior, disc_target=0.5)``), over an optional
-``config`` file or shipped config's name, as ``--config`` and ``--set`` do.
+publishes into ``store`` (default: the input artifact's store, else ``DIDI_STORE``, else
+``./artifacts``) exactly what the command of the same name publishes, and returns the
+published ``Artifact`` (its ``metrics``, ``path``, ``ref``, ``manifest``). Settings are
+keyword arguments, the keys ``--show-config`` lists (``train_skills(prior,
+disc_target=0.5)``), over an optional ``config`` file or shipped config's name, as
+``--config`` and ``--set`` do.
 """
 
 from __future__ import annotations
@@ -45,8 +46,15 @@ Ref = str | Artifact
 Where = str | Path | None
 
 
-def _store(store: Where) -> Store:
-    return Store(Path(store) if store is not None else default_root())
+def _store(store: Where, *inputs: Ref) -> Store:
+    """``store``; else the store an input artifact lives in (so that a chain of calls
+    stays in one store); else the default."""
+    if store is not None:
+        return Store(Path(store))
+    for ref in inputs:
+        if isinstance(ref, Artifact):
+            return Store(ref.path.parents[2])  # <root>/<kind>/<name>/v<N>
+    return Store(default_root())
 
 
 def _artifact(store: Store, ref: Ref) -> Artifact:
@@ -106,7 +114,7 @@ def train_prior(
     from didi_cli.models.diffusion import PriorConfig
     from didi_cli.train.prior import train_prior as run
 
-    st = _store(store)
+    st = _store(store, dataset)
     conf = _config(PriorConfig, config, settings)
     data = _artifact(st, dataset)
     return run(st, data, conf, name=name, device=device, resume=resume, fresh=fresh, logger=logger)
@@ -128,7 +136,7 @@ def train_skills(
     from didi_cli.skills.config import SkillConfig
     from didi_cli.train.didi import train_skills as run
 
-    st = _store(store)
+    st = _store(store, prior)
     conf = _config(SkillConfig, config, settings)
     return run(
         st,
@@ -156,7 +164,7 @@ def evaluate(
 
     if not skills:
         raise TypeError("evaluate() needs at least one skills artifact")
-    st = _store(store)
+    st = _store(store, *skills)
     conf = _config(EvalConfig, config, settings)
     runs = [_artifact(st, ref) for ref in skills]
     if len(runs) > 1:
@@ -177,7 +185,7 @@ def stitch(
     from didi_cli.eval.stitch import StitchConfig
     from didi_cli.report.publish import publish_stitch
 
-    st = _store(store)
+    st = _store(store, skills)
     conf = _config(StitchConfig, config, settings)
     return publish_stitch(st, _artifact(st, skills), schedule, conf)[0]
 
@@ -196,7 +204,7 @@ def interpolate(
     from didi_cli.eval.interpolate import InterpolateConfig
     from didi_cli.report.publish import publish_interpolation
 
-    st = _store(store)
+    st = _store(store, skills)
     conf = _config(InterpolateConfig, config, settings)
     return publish_interpolation(st, _artifact(st, skills), start, end, steps, conf)[0]
 
@@ -217,7 +225,7 @@ def finetune(
     from didi_cli.report.publish import publish_finetune
 
     parse_task(task)
-    st = _store(store)
+    st = _store(store, skills)
     artifact = _artifact(st, skills)
     if "tune" not in settings and artifact.manifest.config.get("method") == "single":
         settings = {**settings, "tune": "policy"}

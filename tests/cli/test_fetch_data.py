@@ -120,8 +120,9 @@ def test_pusht_human_ships_with_didi_and_imports_offline(
 
 
 def test_download_asks_for_a_url(didi: Didi, store: Path) -> None:
-    result = didi("fetch-data", "push-t-mix", "--download")
-    assert result.code == ExitCode.USAGE and "--download" in result.stderr
+    for name in ("push-t-mix", "lerobot-pusht"):  # generated; a Hub dataset, always fetched
+        result = didi("fetch-data", name, "--download")
+        assert result.code == ExitCode.USAGE and "--download" in result.stderr
 
 
 def test_the_list_reads_at_any_width(store: Path) -> None:

@@ -176,3 +176,13 @@ def test_random_bytes_are_still_truncated_or_corrupt(tmp_path: Path) -> None:
 def test_a_missing_path_is_not_found_in_every_format(tmp_path: Path, fmt: str | None) -> None:
     with pytest.raises(DataError, match="not found"):
         import_path(tmp_path / "nothing-here", fmt)
+
+
+def test_episodes_of_two_sizes_are_one_data_error() -> None:
+    """Minari and the zarr import build from episode lists: a mixed list is refused."""
+    from didi_cli.data.episodes import from_episode_list
+
+    obs = [np.zeros((3, 2), np.float32), np.zeros((3, 3), np.float32)]
+    acts = [np.zeros((3, 2), np.float32)] * 2
+    with pytest.raises(DataError, match="observations differ in shape"):
+        from_episode_list(obs, acts, None, None, source="mixed")

@@ -109,3 +109,13 @@ def test_a_damaged_parquet_file(tmp_path: Path) -> None:
         DataError, match=re.escape("episode_000001.parquet is not a readable Parquet")
     ):
         import_lerobot(root)
+
+
+def test_a_file_of_another_width_is_refused(tmp_path: Path) -> None:
+    """An episode file from another dataset (3-d states among 2-d ones) is one DataError."""
+    root = write_lerobot(tmp_path / "d", episode_arrays([3, 3], obs_dim=2), "v2.1")
+    other = write_lerobot(tmp_path / "other", episode_arrays([3, 3], obs_dim=3), "v2.1")
+    name = Path("data") / "chunk-000" / "episode_000001.parquet"
+    (root / name).write_bytes((other / name).read_bytes())
+    with pytest.raises(DataError, match=r"'observation.state' has \(3,\) values per frame"):
+        import_lerobot(root)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import fnmatch
 import json
 import shutil
 import sys
@@ -182,6 +183,16 @@ def test_a_damaged_or_foreign_export_is_refused(store: Store, tmp_path: Path) ->
     export_artifact(artifact, "torchscript", tmp_path / "ts")
     with pytest.raises(UsageError, match="torchscript export"):
         load_skills(str(tmp_path / "ts"))
+    # a config.json from anywhere (hf://) with nonsense settings: one StoreError, no traceback
+    export_artifact(artifact, "safetensors", tmp_path / "bad")
+    config = json.loads((tmp_path / "bad" / "config.json").read_text())
+    for nonsense in ({"obs_dim": "many"}, {"horizon": -3}, {"execute": "all"}):
+        bad = {**config, "skills_config": {**config["skills_config"], **nonsense}}
+        if "execute" in nonsense:
+            bad = {**config, **nonsense}
+        (tmp_path / "bad" / "config.json").write_text(json.dumps(bad))
+        with pytest.raises(StoreError, match=r"config\.json is damaged"):
+            load_skills(str(tmp_path / "bad"))
 
 
 def test_an_export_that_acts_otherwise_is_not_written(
@@ -236,8 +247,21 @@ def hub(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
         (root / repo_id).mkdir(parents=True, exist_ok=True)
         return f"https://huggingface.co/{repo_id}"
 
-    def upload_folder(self: object, *, repo_id: str, folder_path: str, **kwargs: object) -> None:
-        shutil.copytree(folder_path, root / repo_id, dirs_exist_ok=True)
+    def upload_folder(
+        self: object,
+        *,
+        repo_id: str,
+        folder_path: str,
+        allow_patterns: list[str] | None = None,
+        **kwargs: object,
+    ) -> None:  # as the client does: only the files the patterns allow, when given
+        for file in Path(folder_path).rglob("*"):
+            name = file.relative_to(folder_path).as_posix()
+            if file.is_file() and (
+                allow_patterns is None or any(fnmatch.fnmatch(name, p) for p in allow_patterns)
+            ):
+                (root / repo_id / name).parent.mkdir(parents=True, exist_ok=True)
+                shutil.copy2(file, root / repo_id / name)
 
     class NotFound(RepositoryNotFoundError):
         def __init__(self, message: str) -> None:  # the real one wants an HTTP response
@@ -274,6 +298,19 @@ def test_skills_pushed_to_the_hub_load_back_from_hf(store: Store, hub: Path) -> 
         load_skills("hf://someone/nothing-here")
     with pytest.raises(UsageError, match="not a Hub repository id"):
         load_skills("hf://../../etc")
+
+
+def test_a_push_from_a_busy_out_directory_sends_the_export_only(
+    store: Store, hub: Path, tmp_path: Path
+) -> None:
+    pytest.importorskip("safetensors")
+    out = tmp_path / "here"
+    out.mkdir()
+    (out / "secrets.txt").write_text("not for the Hub")
+    (out / "model.onnx").write_bytes(b"an earlier export")
+    export_artifact(tiny_skills(store, "skills"), "safetensors", out, hub_repo="someone/x")
+    pushed = sorted(p.name for p in (hub / "someone" / "x").iterdir())
+    assert pushed == ["README.md", "config.json", "model.safetensors"]
 
 
 def test_without_huggingface_hub_the_error_names_the_extra(

@@ -51,3 +51,20 @@ def test_a_second_run_on_the_prior_loads_the_bank_and_trains_the_same(
     _train(didi, prior, "fourth")
     fourth = _policy(store, "fourth")
     assert all(torch.equal(first[k], fourth[k]) for k in first)
+    assert all(path.read_bytes() != b"not a bank" for path in kept)  # drawn again and kept
+
+
+def test_a_store_that_cannot_keep_the_bank_only_loses_the_saving(
+    didi: Didi, store: Path, prior: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    save = torch.save
+
+    def full_disk(obj: object, path: object, *args: object, **kwargs: object) -> None:
+        if ".banks" not in str(path):  # the artifact's own files are written as ever
+            return save(obj, path, *args, **kwargs)  # type: ignore[arg-type]
+        Path(str(path)).write_bytes(b"half")  # torch leaves a partial file, then fails
+        raise RuntimeError("[enforce fail at inline_container.cc] unexpected pos")
+
+    monkeypatch.setattr(torch, "save", full_disk)
+    _train(didi, prior, "unkept")
+    assert list((store / ".banks").iterdir()) == []  # nothing half-written left behind

@@ -126,7 +126,7 @@ def test_a_resumed_tensorboard_curve_does_not_go_back(tmp_path: Path) -> None:
     assert [(s, pytest.approx(v, rel=1e-5)) for s, v in curve] == [(s, v) for s, _, v in csv]
     uninterrupted = _scalars(tensorboard_dir(tmp_path / "whole", "prior-x", _run_id(whole)))
     assert curve == uninterrupted["loss"]
-    assert [p.name for p in (tmp_path / "cut" / "logs" / "prior-x").iterdir()] == [events.name]
+    assert [p.name for p in (tmp_path / "cut" / ".logs" / "prior-x").iterdir()] == [events.name]
 
 
 def test_tensorboard_curves_outlive_the_run_and_take_the_evaluation(
@@ -137,7 +137,7 @@ def test_tensorboard_curves_outlive_the_run_and_take_the_evaluation(
                    "--steps", "10", *TINY_SKILLS, "--logger", "tensorboard", "--json")  # fmt: skip
     assert trained.code == 0, trained.stderr
     assert trained.json()["artifact"] == "skills/tb@v1"
-    assert trained.stderr.count(f"tensorboard --logdir {store.resolve() / 'logs'}") == 1
+    assert trained.stderr.count(f"tensorboard --logdir {store.resolve() / '.logs'}") == 1
     assert not (store / ".runs" / "skills-tb").exists()  # published: the run directory went
     skills = Store(store).resolve("skills/tb")
     assert not skills.path.joinpath("tensorboard").exists()
@@ -198,7 +198,7 @@ def test_wandb_offline_names_the_run_by_its_id_and_evaluate_continues_it(
     assert out.code == 0, out.stderr
     assert out.json()["artifact"] == "skills/wb@v1"  # wandb printed nothing on stdout
     run_id = Store(store).resolve("skills/wb").manifest.info["run_id"]
-    (first,) = (store / "logs" / "wandb").glob(f"offline-run-*-{run_id}/run-{run_id}.wandb")
+    (first,) = (store / ".logs" / "wandb").glob(f"offline-run-*-{run_id}/run-{run_id}.wandb")
     assert b"val/diversity" in first.read_bytes()
 
     ev = didi("evaluate", "skills/wb", "--samples", "4", "--episodes", "0", "--json",
@@ -206,7 +206,7 @@ def test_wandb_offline_names_the_run_by_its_id_and_evaluate_continues_it(
     assert ev.code == 0, ev.stderr
     assert ev.json()["artifact"] == "evaluation/wb@v1"
     # offline, a resumed run is a second folder with the same wandb run id
-    files = list((store / "logs" / "wandb").glob(f"offline-run-*-{run_id}*/run-{run_id}.wandb"))
+    files = list((store / ".logs" / "wandb").glob(f"offline-run-*-{run_id}*/run-{run_id}.wandb"))
     assert len(files) == 2
     assert any(b"eval/diversity" in f.read_bytes() for f in files)
 
@@ -239,3 +239,29 @@ def test_mlflow_tags_the_run_and_a_resume_continues_it(
 def test_flat_params_flattens_and_stringifies() -> None:
     config: dict[str, Any] = {"a": {"b": 1, "c": [2]}, "d": "x", "e": False, "f": 0.5}
     assert flat_params(config) == {"a.b": 1, "a.c": "[2]", "d": "x", "e": "false", "f": 0.5}
+
+
+def test_a_dashboard_that_fails_is_one_line_and_after_the_publish_a_warning(
+    didi: Didi, store: Path, trained: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    pytest.importorskip("tensorboard")
+    from didi_cli.train import loggers
+
+    copy_trained(trained, store, ("dataset", "prior", "skills"))
+
+    def no_server(*args: object, **kwargs: object) -> None:
+        raise ConnectionError("server at 10.0.0.1 refused")
+
+    with monkeypatch.context() as patch:
+        patch.setattr(loggers.TensorBoardLogger, "__init__", no_server)
+        out = didi("train-prior", "--dataset", "dataset/push-t-mix", "--name", "nope",
+                   *TINY_PRIOR, "--logger", "tensorboard")  # fmt: skip
+    assert out.code == 5 and out.stderr.count("error:") == 1
+    assert "--logger tensorboard could not start: ConnectionError" in out.stderr.splitlines()[-1]
+    assert not (store / ".runs" / "prior-nope").exists()
+    with monkeypatch.context() as patch:
+        patch.setattr(loggers.TensorBoardLogger, "log", no_server)
+        ev = didi("evaluate", "skills/push-t-mix", "--samples", "4", "--episodes", "0",
+                  "--logger", "tensorboard", "--json")  # fmt: skip
+    assert ev.code == 0 and ev.json()["artifact"] == "evaluation/push-t-mix@v1"
+    assert "warning: --logger tensorboard could not log the evaluation" in ev.stderr

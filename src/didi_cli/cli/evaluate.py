@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING, Annotated
 
 import typer
 from pydantic import BaseModel
+from rich.markup import escape
 from rich.table import Table
 
 from didi_cli import config as cfg
@@ -23,11 +24,13 @@ from didi_cli.cli.common import (
     open_store,
     resolve,
     show_config_option,
+    stderr,
     stdout,
     watch,
 )
-from didi_cli.errors import UsageError
+from didi_cli.errors import DidiError, UsageError
 from didi_cli.runtime import set_threads
+from didi_cli.store import Artifact, Store
 
 if TYPE_CHECKING:  # torch loads only when a command runs, not for --help
     from didi_cli.report.publish import Comparison
@@ -79,7 +82,6 @@ def evaluate(
 
     from didi_cli.eval.evaluate import EvalConfig
     from didi_cli.report.publish import context_of, publish_comparison, publish_evaluation
-    from didi_cli.train.loggers import log_evaluation
 
     if export is not None and not export.parent.is_dir():
         raise UsageError(
@@ -107,11 +109,11 @@ def evaluate(
             )
         done = publish_comparison(st, artifacts, conf, wanted)
         for skills_artifact, each in zip(artifacts, done.evaluations, strict=True):
-            log_evaluation(logger, st, skills_artifact, each.manifest.metrics)
+            _log(logger, st, skills_artifact, each.manifest.metrics)
         _print_comparison(done, json_)
         return
     evaluation, result = publish_evaluation(st, artifacts[0], conf, wanted, export_to=export)
-    log_evaluation(logger, st, artifacts[0], result.metrics)
+    _log(logger, st, artifacts[0], result.metrics)
     figure = evaluation.path / "skills.png"
     loop = evaluation.path / "closed_loop.png"
     loop_figure = str(loop) if loop.exists() else None
@@ -149,6 +151,17 @@ def evaluate(
     stdout.print(f"figure: {figure}\nreport: {evaluation.ref}")
     if loop_figure:
         stdout.print(f"closed loop: {loop_figure}")
+
+
+def _log(logger: str, store: Store, skills: Artifact, metrics: dict[str, float]) -> None:
+    """The evaluation to the dashboard; it is published already, so a failure there is a
+    warning on stderr and the command still reports its artifact."""
+    from didi_cli.train.loggers import log_evaluation
+
+    try:
+        log_evaluation(logger, store, skills, metrics)
+    except DidiError as exc:
+        stderr.print(f"[yellow]warning:[/yellow] {escape(exc.one_line())}", soft_wrap=True)
 
 
 def _print_comparison(done: Comparison, json_: bool) -> None:

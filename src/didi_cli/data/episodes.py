@@ -100,6 +100,13 @@ def from_episode_list(
             f"{source} holds no episodes", hint="check that the file is the dataset you meant"
         )
     lengths = [len(np.asarray(o)) for o in observations]
+    for name, parts in (("observations", observations), ("actions", actions)):
+        widths = {np.asarray(p).shape[1:] for p in parts}
+        if len(widths) > 1:  # episodes of two datasets, or a damaged one
+            raise DataError(
+                f"{source}: episodes' {name} differ in shape ({', '.join(map(str, widths))})",
+                hint="every episode of a dataset has the same observation and action size",
+            )
     for i, (n, a) in enumerate(zip(lengths, actions, strict=True)):
         if n == 0:
             raise DataError(

@@ -96,7 +96,9 @@ def fetch(
     artifact_name(name)  # a name that cannot be stored is refused before any download
     if fmt is not None and fmt not in FORMATS:
         raise UsageError(f"unknown format '{fmt}'", hint=f"use one of: {', '.join(FORMATS)}")
-    if download_copy and (entry is None or entry.url is None or from_path is not None):
+    if download_copy and (
+        entry is None or entry.url is None or entry.hub_id is not None or from_path is not None
+    ):  # a Hub dataset is always downloaded (its commit is its checksum)
         raise UsageError(
             f"--download fetches a listed dataset from its url; '{name}' has none to use here",
             hint="leave --download out (or --from out)",

@@ -86,7 +86,14 @@ def import_lerobot(path: Path) -> Imported:
                 hint="the file is truncated or corrupt: download it again",
             ) from None
         for key in wanted:
-            parts[key].append(column_rows(columns.column(key), key, where))
+            rows = column_rows(columns.column(key), key, where)
+            if parts[key] and rows.shape[1:] != parts[key][0].shape[1:]:
+                raise DataError(
+                    f"{where}: '{key}' has {rows.shape[1:]} values per frame where the files "
+                    f"before it have {parts[key][0].shape[1:]}",
+                    hint="the file is from another dataset: download it again",
+                )
+            parts[key].append(rows)
     arrays = {k: np.concatenate(v) for k, v in parts.items()}
     episode = _single(arrays[EPISODE], EPISODE, path).astype(np.int64)
     n = episode.shape[0]

@@ -2,8 +2,8 @@
 
 The episodes' envs step in a loop in this process by default, or through a Gymnasium
 vector env (``vector="sync"`` or ``"async"``), with the same episodes either way. The loop
-is the default: for Push-T on 2 cores it was the fastest, since an async worker's pipes
-cost more than a pymunk step (``benchmarks/rollout_vector.py`` measures all three).
+is the default because it measured fastest for Push (results/runtime.md); async pays only
+where an env step costs more than a worker's pipe round trip.
 """
 
 from __future__ import annotations

@@ -28,7 +28,7 @@ Frame = npt.NDArray[np.uint8]  # (H, W, 3) RGB
 Format = Literal["mp4", "gif"]
 
 VIDEO_EXTRA = 'pip install "didi-cli[video]"'
-MAX_FPS = 12.5  # frames per second of play; a software-GL MuJoCo frame costs ~60 ms
+MAX_FPS = 12.5  # frames per second of play: fast envs skip steps, since rendering is slow
 HOLD_SECONDS = 0.5  # each episode's first frame stays this long
 BORDER = 4  # pixels of skill colour round the frame
 MP4_CRF = 28  # x264's constant-rate factor: flat rendered scenes stay sharp, files small

@@ -129,8 +129,11 @@ def push_to_hub(folder: Path, repo_id: str, *, private: bool = False) -> str:
     api = hub.HfApi()
     try:
         url = api.create_repo(repo_id, private=private, exist_ok=True)
-        api.upload_folder(
-            repo_id=repo_id, folder_path=str(folder), commit_message=f"didi export ({__version__})"
+        api.upload_folder(  # the export's own files only: --out may hold anything else
+            repo_id=repo_id,
+            folder_path=str(folder),
+            allow_patterns=[CONFIG_FILE, CARD_FILE, WEIGHTS_FILE["safetensors"]],
+            commit_message=f"didi export ({__version__})",
         )
     except Exception as exc:  # the client raises HTTP, auth and transport errors of its own
         raise NetworkError(

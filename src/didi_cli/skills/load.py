@@ -5,7 +5,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from didi_cli.errors import StoreError, UsageError, first_line
+from pydantic import ValidationError
+
+from didi_cli.errors import DidiError, StoreError, UsageError, first_line
 from didi_cli.models.diffusion import DiffusionPrior, PriorConfig
 from didi_cli.models.skills import (
     Discriminator,
@@ -225,8 +227,15 @@ def load_export(folder: Path, device: str = "cpu") -> Skills:
     from safetensors import SafetensorError
     from safetensors.torch import load_file
 
-    r = skills_record(config["skills_config"])
-    module = SkillsModule(build_policy(r, r.obs_dim, r.act_dim, r.horizon), build_executor(r))
+    try:  # config.json may come from anywhere (hf://): a bad one is a damaged export
+        r = skills_record(config["skills_config"])
+        module = SkillsModule(build_policy(r, r.obs_dim, r.act_dim, r.horizon), build_executor(r))
+        execute = int(config.get("execute", r.execute))
+    except (ValidationError, ValueError, TypeError, DidiError) as exc:
+        raise StoreError(
+            f"{folder}/config.json is damaged ({first_line(exc)[:200]})",
+            hint="export or download it again",
+        ) from None
     weights = check_files(folder, config)
     try:
         module.load_state_dict(load_file(str(weights)))
@@ -242,5 +251,5 @@ def load_export(folder: Path, device: str = "cpu") -> Skills:
         module.executor,
         env_id=str(env) if env else None,
         device=device,
-        execute=int(config.get("execute", r.execute)),
+        execute=execute,
     )

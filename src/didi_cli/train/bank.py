@@ -1,9 +1,8 @@
 """The bank of prior samples a DIDI run pulls its skills toward, kept once drawn.
 
-Drawing it (thousands of start states, several DDIM samples each) costs about as much as
-the skills' training loop, and every skills run on one prior (seeds, baselines, a
-comparison) would draw the same bank again. A drawn bank is kept in the store under
-``.banks/``, keyed by everything it depends on: the prior (its manifest's digest, which
+Every skills run on one prior (seeds, baselines, a comparison) would otherwise draw the
+same bank again (results/runtime.md times the saving). A drawn bank is kept in the store
+under ``.banks/``, keyed by everything it depends on: the prior (its manifest's digest, which
 pins its weights), the start states it chooses from, how many it keeps, the seed, the
 samples per state, the DDIM steps and the device type. A second run with the same key
 loads it instead of drawing it.
@@ -11,6 +10,7 @@ loads it instead of drawing it.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -21,6 +21,7 @@ from pathlib import Path
 import torch
 
 from didi_cli.progress import phase
+from didi_cli.version import __version__
 
 Bank = tuple[torch.Tensor, torch.Tensor]  # (count start states, (count, S, H, D) samples)
 FORMAT = 1  # bumped when what a bank holds, or how it is drawn, changes
@@ -34,7 +35,9 @@ class BankCache:
 
     def key(self, starts: torch.Tensor, **settings: int | str) -> str:
         digest = hashlib.sha256()
-        digest.update(json.dumps([FORMAT, self.prior_digest, settings], sort_keys=True).encode())
+        # didi's version too: a change to how the prior samples must not reuse old banks
+        facts = [FORMAT, __version__, self.prior_digest, settings]
+        digest.update(json.dumps(facts, sort_keys=True).encode())
         digest.update(starts.detach().to("cpu", torch.float32).contiguous().numpy().tobytes())
         return digest.hexdigest()[:32]
 
@@ -75,5 +78,8 @@ class BankCache:
             path.parent.mkdir(parents=True, exist_ok=True)
             torch.save({"starts": bank[0].cpu(), "bank": bank[1].cpu()}, tmp)
             os.replace(tmp, path)
-        except OSError:
-            tmp.unlink(missing_ok=True)
+        except (OSError, RuntimeError):  # torch reports a full disk as a RuntimeError
+            pass
+        finally:
+            with contextlib.suppress(OSError):
+                tmp.unlink(missing_ok=True)

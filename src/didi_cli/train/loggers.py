@@ -5,16 +5,16 @@ a logger sends the same rows to a dashboard that people watch while the run trai
 logger is chosen per command (``--logger``), not in the config: it changes nothing in the
 run, so a run may be resumed under another one. Each backend is an optional package,
 imported only when it is chosen; ``require`` refuses a missing one before anything is
-written. Everything a backend keeps locally lives in ``<store>/logs/`` (outside the run
+written. Everything a backend keeps locally lives in ``<store>/.logs/`` (outside the run
 directory, which is deleted when the run is published):
 
-    tensorboard   events in <store>/logs/<kind>-<name>/<the run id's first 8 characters>/
+    tensorboard   events in <store>/.logs/<kind>-<name>/<the run id's first 8 characters>/
                   (a later run of the name is a curve of its own); watch them with
-                  tensorboard --logdir <store>/logs
+                  tensorboard --logdir <store>/.logs
     wandb         project didi ($WANDB_PROJECT), wandb run id = the didi run id; local
-                  files in <store>/logs/wandb/ (or $WANDB_DIR), WANDB_MODE=offline works
+                  files in <store>/.logs/wandb/ (or $WANDB_DIR), WANDB_MODE=offline works
     mlflow        experiment didi ($MLFLOW_EXPERIMENT_NAME) at $MLFLOW_TRACKING_URI, else
-                  sqlite:///<store>/logs/mlflow.db; the run is tagged didi.run_id
+                  sqlite:///<store>/.logs/mlflow.db; the run is tagged didi.run_id
 
 A wandb or MLflow run is found again by the didi run's id (``run.json``, recorded in the
 published manifest as ``run_id``), so ``--resume`` and ``didi evaluate`` continue it.
@@ -29,7 +29,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal, Protocol
 
-from didi_cli.errors import UsageError
+from didi_cli.errors import DidiError, NetworkError, UsageError, first_line
 
 if TYPE_CHECKING:
     from didi_cli.store import Artifact, Store
@@ -74,8 +74,10 @@ class NoLogger:
 
 
 def logs_dir(store_root: Path) -> Path:
-    """``<store>/logs``: every backend's local files, kept when runs are published."""
-    return Path(os.path.abspath(store_root)) / "logs"
+    """``<store>/.logs``: every backend's local files, kept when runs are published."""
+    return (
+        Path(os.path.abspath(store_root)) / ".logs"
+    )  # dashboards beside the store, not a kind of artifact
 
 
 def tensorboard_dir(store_root: Path, run: str, run_id: str) -> Path:
@@ -114,12 +116,20 @@ def open_logger(logger: str, *, store_root: Path, run: str, run_id: str, start: 
     """The logger of the run ``run`` (``<kind>-<name>``) with id ``run_id``; ``start``: the
     step a resumed run continues from (0 for a new run)."""
     require(logger)
-    if logger == "tensorboard":
-        return TensorBoardLogger(tensorboard_dir(store_root, run, run_id), start=start)
-    if logger == "wandb":
-        return WandbLogger(store_root, run, run_id)
-    if logger == "mlflow":
-        return MlflowLogger(store_root, run, run_id)
+    try:  # a dashboard's own failures (no login, no server): one line, before any work
+        if logger == "tensorboard":
+            return TensorBoardLogger(tensorboard_dir(store_root, run, run_id), start=start)
+        if logger == "wandb":
+            return WandbLogger(store_root, run, run_id)
+        if logger == "mlflow":
+            return MlflowLogger(store_root, run, run_id)
+    except DidiError:
+        raise
+    except Exception as exc:
+        raise NetworkError(
+            f"--logger {logger} could not start: {type(exc).__name__}: {first_line(exc)[:200]}",
+            hint=f"check its login or server, or leave --logger {logger} out",
+        ) from None
     return NoLogger()
 
 
@@ -138,6 +148,11 @@ def log_evaluation(
     target = open_logger(logger, store_root=store.root, run=run, run_id=run_id)
     try:
         target.log(step, {f"eval/{k}": v for k, v in metrics.items()})
+    except Exception as exc:  # the evaluation is published: a dashboard's failure is its own
+        raise NetworkError(
+            f"--logger {logger} could not log the evaluation: {first_line(exc)[:200]}",
+            hint="the evaluation is in the store; log it again later",
+        ) from None
     finally:
         target.close()
 
