@@ -25,7 +25,7 @@ from didi_cli.envs.locomotion import (
 from didi_cli.errors import UsageError
 from didi_cli.eval import metrics as M
 from didi_cli.eval.closed_loop import NOTE, STALL_PIXELS, STALL_STEPS, WINDOW, push_scores
-from didi_cli.eval.rollout import ReplanEvery, Rollouts, can_simulate, rollout
+from didi_cli.eval.rollout import ReplanEvery, Rollouts, VectorMode, can_simulate, rollout
 from didi_cli.skills import open_behaviour
 from didi_cli.store import Artifact, Store
 
@@ -60,6 +60,12 @@ class EvalConfig(Config):
         "or the evaluation's data start states",
     )
     replan_every: ReplanEvery = None
+    vector: VectorMode = Field(
+        default="none",
+        description="how the closed-loop episodes' envs step: none (a loop, fastest for "
+        "Push, results/runtime.md), sync or async (Gymnasium vector envs; async: a "
+        "process per episode, for envs whose step costs more than a pipe round trip)",
+    )
     clip_steps: int = Field(
         default=400,
         ge=0,
@@ -189,7 +195,7 @@ def evaluate(
         results = [
             rollout(skills, i, view.env_id, starts[:episodes] if from_data else None,
                     episodes=episodes, max_steps=config.max_steps, seed=config.seed,
-                    replan_every=config.replan_every)
+                    replan_every=config.replan_every, vector=config.vector)
             for i in range(k)
         ]  # fmt: skip
         scores.add(rollout_scores(view, results, labels, config))
