@@ -62,15 +62,15 @@ from didi_cli.skills.load import (
 )
 from didi_cli.skills.planner import require_reward
 from didi_cli.store import Artifact, Store, check_name
+from didi_cli.train import distributed
 from didi_cli.train.bank import Bank, BankCache
 from didi_cli.train.baselines import ImitationObjective, assign, segment_clusters
 from didi_cli.train.frozen import fit_inverse_dynamics, fit_reward, rate
 from didi_cli.train.loggers import require as require_logger
 from didi_cli.train.loop import (
-    finished_run,
-    hold_run,
+    hold_run_once,
     publish,
-    remove_run,
+    published_already,
     resolve_device,
     run_dir,
     seed_everything,
@@ -275,15 +275,17 @@ class DIDIObjective:
         return out
 
     def validate(self) -> dict[str, float]:
-        state = torch.get_rng_state()
-        torch.manual_seed(4321)
-        s, z, idx = self._batch(self.val_starts, 512)
-        bank = self.val_bank[idx] if self.val_bank is not None else None
-        rated = self.val_bank_reward[idx] if self.val_bank_reward is not None else None
-        # the weight only scales the total, which validation does not report
-        _, parts, segment = self._losses(s, z, bank, rated, self.config.prior_weight)
-        acc = (self.disc(segment).argmax(-1) == z).float().mean()
-        torch.set_rng_state(state)
+        # the same states and noise every time, without disturbing the training streams
+        # (the device's included: manual_seed reseeds the GPUs too)
+        device = self.val_starts.device
+        with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
+            torch.manual_seed(4321)
+            s, z, idx = self._batch(self.val_starts, 512)
+            bank = self.val_bank[idx] if self.val_bank is not None else None
+            rated = self.val_bank_reward[idx] if self.val_bank_reward is not None else None
+            # the weight only scales the total, which validation does not report
+            _, parts, segment = self._losses(s, z, bank, rated, self.config.prior_weight)
+            acc = (self.disc(segment).argmax(-1) == z).float().mean()
         out = {
             "val/prior_reg": float(parts["loss/prior_reg"]),
             "val/diversity": float(parts["objective/diversity"]),
@@ -334,8 +336,9 @@ def train_skills(
         )
     suffix = "" if config.method == "didi" else f"-{config.method}"
     name = check_name(name or prior_artifact.manifest.name + suffix)
-    if config.method == "diffuser":
-        return _publish_planner(store, prior_artifact, config, name)
+    if config.method == "diffuser":  # nothing to train: rank 0 publishes, under torchrun
+        with distributed.joined(torch.device("cpu")):
+            return distributed.agree(lambda: _publish_planner(store, prior_artifact, config, name))
     directory = run_dir(store, "skills", name)
     # everything that can refuse the inputs runs before the run's lock and directory exist
     dev = resolve_device(device)
@@ -374,75 +377,91 @@ def train_skills(
         )
     pc = prior_record(prior_artifact.manifest.config)
     dataset = store.resolve(pc.dataset)
-    view = open_dataset(dataset, pc.val_fraction, pc.seed)
-    with hold_run(directory):  # from before the bank is sampled to the publish
-        done = finished_run(store, "skills", name, directory)
-        if done is not None:
-            remove_run(directory)
-            if resume:  # the run asked for was published before its directory was removed
+    with distributed.joined(dev):
+        view = open_dataset(dataset, pc.val_fraction, pc.seed)
+        # under torchrun: each rank draws its rows of every global batch
+        rows, share = distributed.shard(config.batch_size)
+        with hold_run_once(directory):  # from before the bank is sampled to the publish
+            done = published_already(store, "skills", name, directory, resume=resume)
+            if done is not None:
                 return done
-        prior = prior.to(dev).requires_grad_(False)
-        if config.method == "single":
-            config = config.model_copy(update={"skills": 1})
-        policy = build_policy(config, obs_dim, act_dim, horizon)
-        policy.normalizer.load_state_dict(prior.normalizer.state_dict())
-        policy.to(dev)
-        objective: DIDIObjective | ImitationObjective
-        if wanted is not None:
-            assert isinstance(policy, SkillPolicy)  # a mixture is an imitation's (single)
-            banks = BankCache(store.root / ".banks", prior_artifact.as_parent("prior").sha256)
-            objective = _didi_objective(prior, policy, view, config, dev, banks)
-        else:
-            objective = _imitation_objective(policy, view, config, dev)
-        run_config = SkillsRecord.model_validate(
-            {
-                **config.model_dump(),
-                "prior": prior_artifact.ref,
-                "dataset": dataset.ref,
-                "obs_dim": obs_dim,
-                "act_dim": act_dim,
-                "horizon": horizon,
-                # execute() reads the path from row 1, so row 0 has a target only to H - 2
-                "idm_lookahead": max(1, min(config.idm_lookahead, horizon - 2)),
+            prior = prior.to(dev).requires_grad_(False)
+            if config.method == "single":
+                config = config.model_copy(update={"skills": 1})
+            policy = build_policy(config, obs_dim, act_dim, horizon)
+            policy.normalizer.load_state_dict(prior.normalizer.state_dict())
+            policy.to(dev)
+            objective: DIDIObjective | ImitationObjective
+            local = config.model_copy(update={"batch_size": rows})
+            if wanted is not None:
+                assert isinstance(policy, SkillPolicy)  # a mixture is an imitation's (single)
+                banks = BankCache(store.root / ".banks", prior_artifact.as_parent("prior").sha256)
+                objective = _didi_objective(prior, policy, view, local, dev, banks)
+            else:
+                objective = _imitation_objective(policy, view, local, dev)
+            run_config = SkillsRecord.model_validate(
+                {
+                    **config.model_dump(),
+                    "prior": prior_artifact.ref,
+                    "dataset": dataset.ref,
+                    "obs_dim": obs_dim,
+                    "act_dim": act_dim,
+                    "horizon": horizon,
+                    # execute() reads the path from row 1, so row 0 has a target only to H - 2
+                    "idm_lookahead": max(1, min(config.idm_lookahead, horizon - 2)),
+                }
+            ).model_dump(mode="json")
+            result = train(
+                objective,
+                directory=directory,
+                config=run_config,
+                steps=config.steps,
+                checkpoint_every=config.checkpoint_every,
+                val_every=config.val_every,
+                resume=resume,
+                fresh=fresh,
+                logger=logger,
+                description="train-skills",
+                share=share,
+            )
+            files = {
+                "policy": POLICY_FILE,
+                "discriminator": DISCRIMINATOR_FILE,
+                "reward": REWARD_FILE,
             }
-        ).model_dump(mode="json")
-        result = train(
-            objective,
-            directory=directory,
-            config=run_config,
-            steps=config.steps,
-            checkpoint_every=config.checkpoint_every,
-            val_every=config.val_every,
-            resume=resume,
-            fresh=fresh,
-            logger=logger,
-            description="train-skills",
-        )
-        files = {"policy": POLICY_FILE, "discriminator": DISCRIMINATOR_FILE, "reward": REWARD_FILE}
-        weights = {files[key]: module.state_dict() for key, module in objective.modules().items()}
-        fit: dict[str, float] = {}
-        # independent of the policy: fitted once, at the end
-        if config.act_by == "inverse-dynamics":
-            idm = InverseDynamics(obs_dim, act_dim, int(run_config["idm_lookahead"])).to(dev)
-            fit = fit_inverse_dynamics(idm, view, policy.normalizer, config.idm_steps, config.seed)
-            weights[INVERSE_DYNAMICS_FILE] = idm.state_dict()
-        metrics = {k: round(v, 6) for k, v in {**result.final, **fit}.items()}
-        metrics["steps"] = float(result.steps)
-        parents = [
-            prior_artifact.as_parent("prior"),
-            dataset.as_parent("dataset"),
-        ]
-        return publish(
-            store,
-            "skills",
-            name,
-            result,
-            weights=weights,
-            config=run_config,
-            parents=parents,
-            metrics=metrics,
-            info={"env": view.env_id},
-        )
+            weights = {
+                files[key]: module.state_dict() for key, module in objective.modules().items()
+            }
+
+            def fit_idm() -> dict[str, float]:
+                # independent of the policy: fitted once, at the end
+                if config.act_by != "inverse-dynamics":
+                    return {}
+                idm = InverseDynamics(obs_dim, act_dim, int(run_config["idm_lookahead"])).to(dev)
+                fit = fit_inverse_dynamics(
+                    idm, view, policy.normalizer, config.idm_steps, config.seed
+                )
+                weights[INVERSE_DYNAMICS_FILE] = idm.state_dict()
+                return fit
+
+            fit = distributed.agree(fit_idm)  # rank 0's weights alone are published
+            metrics = {k: round(v, 6) for k, v in {**result.final, **fit}.items()}
+            metrics["steps"] = float(result.steps)
+            parents = [
+                prior_artifact.as_parent("prior"),
+                dataset.as_parent("dataset"),
+            ]
+            return publish(
+                store,
+                "skills",
+                name,
+                result,
+                weights=weights,
+                config=run_config,
+                parents=parents,
+                metrics=metrics,
+                info={"env": view.env_id},
+            )
 
 
 def _publish_planner(

@@ -16,6 +16,13 @@ directory is removed, is recognised as finished instead of being published twice
 A step whose metrics are NaN or infinite stops the run before anything is checkpointed
 or published: the last good checkpoint stays.
 
+Under torchrun (``didi_cli.train.distributed``) every rank runs this loop on its own
+share of each global batch, with the gradients averaged before every optimiser step;
+rank 0 alone holds the lock, writes the run directory and checkpoints and publishes,
+every rank agrees on where a resumed run starts, and the metrics are averaged over the
+ranks before they are logged. The checkpoint holds rank 0's weights and every rank's
+random streams, so it resumes with any number of processes.
+
 Besides the CSV, a logger (``didi_cli.train.loggers``: TensorBoard, wandb, MLflow) may get
 the same metrics; it is not part of the run's config, and its files live outside the run
 directory, so they outlive the publish.
@@ -34,7 +41,7 @@ import threading
 import time
 import uuid
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -46,7 +53,8 @@ from didi_cli.errors import DidiError, ExitCode, StoreError, UsageError
 from didi_cli.models.weights import save_torch
 from didi_cli.progress import phase
 from didi_cli.store import Artifact, Store, check_name, writing
-from didi_cli.train.loggers import Logger, Status, open_logger, require
+from didi_cli.train import distributed
+from didi_cli.train.loggers import Logger, NoLogger, Status, open_logger, require
 
 CHECKPOINT = "checkpoint.pt"
 METRICS = "metrics.csv"
@@ -158,54 +166,85 @@ def train(
     log_every: int = 25,
     description: str = "training",
     logger: str = "csv",
+    share: float | None = None,
 ) -> RunResult:
     """Runs ``objective`` to ``steps`` total steps, resuming from ``directory`` if asked;
     ``logger``: where the metrics go besides the CSV (``didi_cli.train.loggers``).
 
-    The caller holds the run (``hold_run(directory)``) around this and the publish.
+    The caller holds the run (``hold_run_once(directory)``) around this and the publish.
+    Under torchrun every rank calls this with an objective that draws its own rows of each
+    global batch; ``share``: their part of the batch (``distributed.shard``; default
+    an even split), which weighs its gradients and metrics.
     """
+    w = distributed.world()
+    share = 1.0 / w.size if share is None else share
     ckpt_path = directory / CHECKPOINT
-    start = 0
-    if ckpt_path.exists() and not (resume or fresh):
-        raise UsageError(
-            f"an unfinished run is waiting in {directory}",
-            hint="add --resume to continue it, or --fresh to discard it and start over",
+    opened: list[Logger] = []
+
+    def open_run() -> tuple[int, dict[str, Any] | None, str]:
+        """Rank 0: the checks, the checkpoint, the logger and the run directory."""
+        if ckpt_path.exists() and not (resume or fresh):
+            raise UsageError(
+                f"an unfinished run is waiting in {directory}",
+                hint="add --resume to continue it, or --fresh to discard it and start over",
+            )
+        require(logger)  # a missing package refuses the run before anything is written
+        # --resume with no checkpoint (killed before the first one) starts the run afresh:
+        # a script that always passes --resume gets the same weights either way
+        resuming = resume and ckpt_path.exists()
+        state = _read_checkpoint(ckpt_path, config) if resuming else None
+        start = int(state["step"]) if state is not None else 0
+        run_id = (_run_id(directory) or "") if resuming else uuid.uuid4().hex
+        # opened (wandb and MLflow connect) before the run directory changes: a backend
+        # that cannot be reached leaves an interrupted run as it was
+        store_root = directory.parent.parent  # run_dir: <store>/.runs/<kind>-<name>
+        curves = open_logger(
+            logger, store_root=store_root, run=directory.name, run_id=run_id, start=start
         )
-    require(logger)  # a missing package refuses the run before anything is written
-    # --resume with no checkpoint (killed before the first one) starts the run afresh:
-    # a script that always passes --resume gets the same weights either way
-    resuming = resume and ckpt_path.exists()
-    if resuming:
-        start = _load_checkpoint(objective, ckpt_path, config)
-        run_id = _run_id(directory) or ""
-    else:
-        run_id = uuid.uuid4().hex
-    # opened (wandb and MLflow connect) before the run directory changes: a backend that
-    # cannot be reached leaves an interrupted run as it was
-    store_root = directory.parent.parent  # run_dir: <store>/.runs/<kind>-<name>
-    curves = open_logger(
-        logger, store_root=store_root, run=directory.name, run_id=run_id, start=start
+        try:
+            with writing(directory.parent):
+                if resuming:
+                    _truncate_metrics(directory / METRICS, start)
+                else:
+                    remove_run(directory)
+                    directory.mkdir(parents=True, exist_ok=True)
+                    _write_atomic(directory / RUN_FILE, json.dumps({"run_id": run_id}) + "\n")
+            curves.log_hparams(config)
+        except BaseException:
+            curves.close("failed")
+            raise
+        opened.append(curves)
+        return start, state, run_id
+
+    # the other ranks get the checkpoint from rank 0: no file system need be shared
+    start, state, run_id = distributed.agree(open_run)
+    if state is not None:
+        _apply_checkpoint(objective, state, w.rank)
+    elif w.size > 1:
+        # the same initial weights everywhere, and a stream of its own for every rank
+        distributed.broadcast_modules(list(objective.modules().values()))
+        if not w.main:
+            torch.manual_seed(distributed.stream_seed(torch.get_rng_state(), w.rank))
+    curves: Logger = opened[0] if opened else NoLogger()
+    hooks = (
+        [distributed.average_gradients(o, share) for o in objective.optimizers().values()]
+        if w.size > 1
+        else []
     )
     status: Status = "failed"
     try:
-        with writing(directory.parent):
-            if resuming:
-                _truncate_metrics(directory / METRICS, start)
-            else:
-                remove_run(directory)
-                directory.mkdir(parents=True, exist_ok=True)
-                _write_atomic(directory / RUN_FILE, json.dumps({"run_id": run_id}) + "\n")
-        curves.log_hparams(config)
         result = _steps(
             objective, directory, config, curves, start=start, steps=steps,
             checkpoint_every=checkpoint_every, val_every=val_every, log_every=log_every,
-            description=description,
+            description=description, share=share,
         )  # fmt: skip
         status = "finished"
     except Interrupted:
         status = "stopped"
         raise
     finally:
+        for hook in hooks:
+            hook.remove()
         curves.close(status)
     result.run_id = run_id
     return result
@@ -223,32 +262,54 @@ def _steps(
     val_every: int,
     log_every: int,
     description: str,
+    share: float,
 ) -> RunResult:
     """Steps ``start`` to ``steps``: metrics to the CSV and ``curves``, checkpoints."""
+    w = distributed.world()
     ckpt_path = directory / CHECKPOINT
     began = time.monotonic()
     final: dict[str, float] = {}
     step = start
-    with writing(directory.parent), (directory / METRICS).open("a", newline="") as handle:
-        writer = csv.writer(handle)
-        if start == 0:
-            writer.writerow(["step", "name", "value"])
+    with ExitStack() as files:
+        handle: Any = None
+        if w.main:  # the other ranks write nothing
+            files.enter_context(writing(directory.parent))
+            handle = files.enter_context((directory / METRICS).open("a", newline=""))
+            writer = csv.writer(handle)
+            if start == 0:
+                writer.writerow(["step", "name", "value"])
 
         def log(values: dict[str, float]) -> None:
-            writer.writerows([step, k, f"{v:.6g}"] for k, v in values.items())
-            curves.log(step, values)
+            if handle is not None:
+                writer.writerows([step, k, f"{v:.6g}"] for k, v in values.items())
+                curves.log(step, values)
 
         def save() -> None:
-            # every row logged up to this step is written before the checkpoint that holds it
-            handle.flush()
-            curves.flush()
-            _save_checkpoint(objective, ckpt_path, step, config)
+            streams = distributed.all_gather(_rng_state())
+
+            def write() -> None:
+                # every row logged up to this step is written before the checkpoint that
+                # holds it
+                handle.flush()
+                curves.flush()
+                _save_checkpoint(objective, ckpt_path, step, config, streams)
+
+            distributed.agree(write)
 
         _set_mode(objective, train=True)
+        stopped = False
         try:
-            with _stop_requests() as asked, phase(description, steps, unit="steps") as advance:
-                while step < steps and not asked:
+            with (
+                _stop_requests(repeats_stop=w.size == 1) as asked,
+                phase(description, steps, unit="steps") as advance,
+            ):
+                while step < steps:
+                    if asked and w.size == 1:
+                        stopped = True
+                        break
                     metrics = objective.step(step)
+                    # the ranks stop together: at the step where any of them was asked
+                    metrics, stop = distributed.reduce_metrics(metrics, share, stop=bool(asked))
                     _check_finite(metrics, step + 1, ckpt_path, handle)
                     step += 1
                     final.update(metrics)
@@ -259,16 +320,22 @@ def _steps(
                         with torch.no_grad():
                             val = objective.validate()
                         _set_mode(objective, train=True)
+                        val, _ = distributed.reduce_metrics(val, 1.0 / w.size)
                         _check_finite(val, step, ckpt_path, handle)
                         final.update(val)
                         log(val)
                     if step % checkpoint_every == 0 and step < steps:
                         save()
                     advance(step, final)
-            if asked:  # SIGINT or SIGTERM: stopped between two steps
+                    if stop and w.size > 1 and step < steps:
+                        stopped = True
+                        break
+            if stopped:  # SIGINT or SIGTERM: stopped between two steps
                 raise KeyboardInterrupt
         except KeyboardInterrupt:
-            save()
+            # several ranks can only write a checkpoint they all stopped for
+            if w.size == 1 or stopped:
+                save()
             raise Interrupted(
                 f"interrupted at step {step} of {steps}",
                 hint="run the same command with --resume to continue",
@@ -278,10 +345,12 @@ def _steps(
 
 
 @contextmanager
-def _stop_requests() -> Iterator[list[int]]:
+def _stop_requests(*, repeats_stop: bool = True) -> Iterator[list[int]]:
     """SIGINT (Ctrl-C) and SIGTERM (what ``kill``, ``scancel`` and preemption send) ask the
     loop to stop at the next step boundary, so the checkpoint it writes holds whole steps
-    only; a second one stops at once. Outside the main thread signals cannot be caught and
+    only; a second one stops at once unless ``repeats_stop`` is off (under torchrun, which
+    passes on to every rank the Ctrl-C the terminal already sent it, and kills the ranks
+    itself when they take too long). Outside the main thread signals cannot be caught and
     Ctrl-C interrupts as usual."""
     asked: list[int] = []
     if threading.current_thread() is not threading.main_thread():
@@ -289,7 +358,7 @@ def _stop_requests() -> Iterator[list[int]]:
         return
 
     def ask(signum: int, frame: object) -> None:
-        if asked:  # asked twice: stop now, in the middle of the step
+        if asked and repeats_stop:  # asked twice: stop now, in the middle of the step
             raise KeyboardInterrupt
         asked.append(signum)
 
@@ -305,7 +374,8 @@ def _check_finite(metrics: dict[str, float], step: int, ckpt_path: Path, handle:
     bad = next((k for k, v in metrics.items() if not math.isfinite(v)), None)
     if bad is None:
         return
-    handle.flush()
+    if handle is not None:
+        handle.flush()
     kept = (
         f"the checkpoint of step {_checkpoint_step(ckpt_path)} is kept"
         if ckpt_path.exists()
@@ -357,18 +427,74 @@ def hold_run(directory: Path) -> Iterator[None]:
             fcntl.flock(handle, fcntl.LOCK_UN)
 
 
+@contextmanager
+def hold_run_once(directory: Path) -> Iterator[None]:
+    """``hold_run`` for every rank of a run: rank 0 takes the lock, the others wait for it
+    (and fail as it fails)."""
+    with ExitStack() as stack:
+        distributed.agree(lambda: stack.enter_context(hold_run(directory)))
+        yield
+
+
+def published_already(
+    store: Store, kind: str, name: str, directory: Path, *, resume: bool
+) -> Artifact | None:
+    """Inside the held run: the artifact to return instead of training, for a run asked
+    to resume that was published before its directory was removed. A published run's
+    leftover directory is removed either way (agreed across ranks)."""
+
+    def check() -> Artifact | None:
+        done = finished_run(store, kind, name, directory)
+        if done is None:
+            return None
+        remove_run(directory)
+        return done if resume else None
+
+    return distributed.agree(check)
+
+
 def _set_mode(objective: Objective, *, train: bool) -> None:
     for module in objective.modules().values():
         module.train(train)
 
 
-def _save_checkpoint(objective: Objective, path: Path, step: int, config: dict[str, Any]) -> None:
+def _rng_state() -> dict[str, Any]:
+    """This process's generators: the CPU's and every visible GPU's (the batches and the
+    noise are drawn on the training device)."""
+    state: dict[str, Any] = {"cpu": torch.get_rng_state(), "cuda": []}
+    if torch.cuda.is_available() and torch.cuda.is_initialized():
+        state["cuda"] = torch.cuda.get_rng_state_all()
+    if torch.backends.mps.is_available():
+        state["mps"] = torch.mps.get_rng_state()
+    return state
+
+
+def _set_rng_state(state: dict[str, Any]) -> None:
+    torch.set_rng_state(state["cpu"])
+    if torch.cuda.is_available():
+        # applied when CUDA starts, if it has not yet; GPUs no longer visible are skipped
+        for index, cuda in enumerate(state.get("cuda", [])[: torch.cuda.device_count()]):
+            torch.cuda.set_rng_state(cuda, index)
+    if "mps" in state and torch.backends.mps.is_available():
+        torch.mps.set_rng_state(state["mps"])
+
+
+def _save_checkpoint(
+    objective: Objective,
+    path: Path,
+    step: int,
+    config: dict[str, Any],
+    streams: list[dict[str, Any]],
+) -> None:
+    """``streams``: every rank's generators, rank 0's first."""
     state = {
         "step": step,
         "config": config,
         "modules": {k: m.state_dict() for k, m in objective.modules().items()},
         "optimizers": {k: o.state_dict() for k, o in objective.optimizers().items()},
-        "rng": torch.get_rng_state(),  # training draws all its randomness from torch
+        "rng": streams[0]["cpu"],  # training draws all its randomness from torch
+        "cuda_rng": streams[0]["cuda"],
+        "rng_ranks": streams,
     }
     tmp = path.with_suffix(".tmp")
     with writing(path.parent):
@@ -386,9 +512,10 @@ def _write_atomic(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def _load_checkpoint(objective: Objective, path: Path, config: dict[str, Any]) -> int:
+def _read_checkpoint(path: Path, config: dict[str, Any]) -> dict[str, Any]:
+    """The checkpoint's contents, refused when damaged or made with another config."""
     try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
+        state: dict[str, Any] = torch.load(path, map_location="cpu", weights_only=True)
         state["step"], state["config"], state["modules"], state["optimizers"], state["rng"]
     except Exception as exc:  # torch raises many types for a cut or foreign file
         raise StoreError(
@@ -403,12 +530,22 @@ def _load_checkpoint(objective: Objective, path: Path, config: dict[str, Any]) -
             f"--resume with a different config (changed: {', '.join(changed)})",
             hint="resume with the original settings (only --steps may change), or use --fresh",
         )
+    return state
+
+
+def _apply_checkpoint(objective: Objective, state: dict[str, Any], rank: int) -> None:
+    """Loads the weights and optimisers, and ``rank``'s random streams: the one it saved,
+    or, resumed with more ranks than saved any, one derived from rank 0's."""
     for k, module in objective.modules().items():
         module.load_state_dict(state["modules"][k])
     for k, opt in objective.optimizers().items():
         opt.load_state_dict(state["optimizers"][k])
-    torch.set_rng_state(state["rng"])
-    return int(state["step"])
+    # checkpoints before several ranks held rank 0's CPU stream (and CUDA's) alone
+    streams = state.get("rng_ranks") or [{"cpu": state["rng"], "cuda": state.get("cuda_rng", [])}]
+    if rank < len(streams):
+        _set_rng_state(streams[rank])
+    else:
+        torch.manual_seed(distributed.stream_seed(state["rng"], rank))
 
 
 def _truncate_metrics(path: Path, step: int) -> None:
@@ -446,15 +583,45 @@ def read_metrics(path: Path) -> list[tuple[int, str, float]]:
 
 
 def resolve_device(device: str) -> torch.device:
+    """``cpu``, ``cuda`` (under torchrun: the GPU of this rank's LOCAL_RANK), ``cuda:N``,
+    ``mps`` or ``auto`` (CUDA when there is a GPU, else the CPU), checked to exist."""
+    local = distributed.env_local_rank()
     if device == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if device == "cuda" and not torch.cuda.is_available():
-        raise UsageError(
-            "--device cuda, but no CUDA device is available", hint="use --device cpu or auto"
-        )
-    if device not in ("cpu", "cuda"):
-        raise UsageError(f"unknown device '{device}'", hint="use cpu, cuda or auto")
-    return torch.device(device)
+        device = "cuda" if torch.cuda.is_available() else "cpu"
+    kind, colon, index = device.partition(":")
+    if kind == "cuda" and (not colon or index.isdigit()):
+        if not torch.cuda.is_available():
+            raise UsageError(
+                f"--device {device}, but no CUDA device is available",
+                hint="use --device cpu or auto",
+            )
+        if index and local is not None:
+            raise UsageError(
+                f"--device {device} under torchrun: each process takes the GPU of its LOCAL_RANK",
+                hint="pass --device cuda (or auto), and CUDA_VISIBLE_DEVICES to choose GPUs",
+            )
+        chosen = int(index) if index else local
+        if chosen is None:
+            return torch.device("cuda")
+        count = torch.cuda.device_count()
+        if chosen >= count:
+            noun = "device is" if count == 1 else "devices are"
+            raise UsageError(
+                f"--device cuda:{chosen}, but {count} CUDA {noun} visible",
+                hint=f"use cuda:0 to cuda:{count - 1}, or fewer processes per node",
+            )
+        return torch.device("cuda", chosen)
+    if device == "mps":
+        if not torch.backends.mps.is_available():
+            raise UsageError(
+                "--device mps, but MPS is not available (it needs Apple silicon and a torch"
+                " built for it)",
+                hint="use --device cpu or auto",
+            )
+        return torch.device("mps")
+    if device == "cpu":
+        return torch.device("cpu")
+    raise UsageError(f"unknown device '{device}'", hint="use cpu, cuda, cuda:N, mps or auto")
 
 
 def publish(
@@ -469,7 +636,35 @@ def publish(
     metrics: dict[str, float],
     info: dict[str, Any] | None = None,
 ) -> Any:
-    """Publishes the finished run as ``kind/name``: state dicts, metrics CSV, manifest."""
+    """Publishes the finished run as ``kind/name``: state dicts, metrics CSV, manifest
+    (rank 0 alone; every rank returns the artifact)."""
+    return distributed.agree(
+        lambda: _publish(
+            store,
+            kind,
+            name,
+            result,
+            weights=weights,
+            config=config,
+            parents=parents,
+            metrics=metrics,
+            info=info,
+        )
+    )
+
+
+def _publish(
+    store: Store,
+    kind: str,
+    name: str,
+    result: RunResult,
+    *,
+    weights: dict[str, dict[str, torch.Tensor]],
+    config: dict[str, Any],
+    parents: list[Any],
+    metrics: dict[str, float],
+    info: dict[str, Any] | None,
+) -> Any:
     with store.draft(kind, name) as draft:
         for file, state in weights.items():
             save_torch({k: v.detach().cpu() for k, v in state.items()}, draft.dir / file)

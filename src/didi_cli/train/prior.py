@@ -15,12 +15,12 @@ from didi_cli.models.normalizer import Normalizer
 from didi_cli.skills.config import PriorRecord
 from didi_cli.skills.load import MODEL_FILE, Prior, build_prior
 from didi_cli.store import Artifact, Store, check_name
+from didi_cli.train import distributed
 from didi_cli.train.loggers import require as require_logger
 from didi_cli.train.loop import (
-    finished_run,
-    hold_run,
+    hold_run_once,
     publish,
-    remove_run,
+    published_already,
     resolve_device,
     run_dir,
     seed_everything,
@@ -94,17 +94,14 @@ class PriorObjective:
     def validate(self) -> dict[str, float]:
         if self.val_batches is None:
             return {}
-        # The same segments and noise every time, without disturbing the training RNG.
-        state = torch.get_rng_state()
-        torch.manual_seed(1234)
-        n = min(len(self.val_batches), 1024)
-        idx = (
-            torch.linspace(0, len(self.val_batches) - 1, n)
-            .long()
-            .to(self.val_batches.starts.device)
-        )
-        loss = float(self.ema.loss(self.val_batches.take(idx)))
-        torch.set_rng_state(state)
+        # The same segments and noise every time, without disturbing the training RNG
+        # (the device's included: manual_seed reseeds the GPUs too).
+        device = self.val_batches.starts.device
+        with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
+            torch.manual_seed(1234)
+            n = min(len(self.val_batches), 1024)
+            idx = torch.linspace(0, len(self.val_batches) - 1, n).long().to(device)
+            loss = float(self.ema.loss(self.val_batches.take(idx)))
         return {"val/prior_loss": loss}
 
 
@@ -127,64 +124,66 @@ def train_prior(
     # everything that can refuse the inputs runs before the run's lock and directory exist
     require_logger(logger)
     dev = resolve_device(device)
-    view = open_dataset(dataset, config.val_fraction, config.seed)
-    segments = make_segments(view.episodes, config.horizon)
-    train_segments = segments.subset(view.train_ids)
-    if not len(train_segments.starts):
-        raise DataError(
-            f"no training episode of {dataset.ref} is as long as the horizon {config.horizon}",
-            hint="choose a shorter horizon, or val_fraction=0",
-        )
-    val_segments = segments.subset(view.val_ids) if len(view.val_ids) else None
-    with hold_run(directory):
-        done = finished_run(store, "prior", name, directory)
-        if done is not None:
-            remove_run(directory)
-            if resume:  # the run asked for was published before its directory was removed
+    with distributed.joined(dev):
+        view = open_dataset(dataset, config.val_fraction, config.seed)
+        segments = make_segments(view.episodes, config.horizon)
+        train_segments = segments.subset(view.train_ids)
+        if not len(train_segments.starts):
+            raise DataError(
+                f"no training episode of {dataset.ref} is as long as the horizon {config.horizon}",
+                hint="choose a shorter horizon, or val_fraction=0",
+            )
+        val_segments = segments.subset(view.val_ids) if len(view.val_ids) else None
+        # under torchrun: each rank draws its rows of every global batch
+        rows, share = distributed.shard(config.batch_size)
+        with hold_run_once(directory):
+            done = published_already(store, "prior", name, directory, resume=resume)
+            if done is not None:
                 return done
-        seed_everything(config.seed)
-        model = build_prior(view.episodes.obs_dim, view.episodes.act_dim, config)
-        model.normalizer.load_state_dict(Normalizer.fit(train_segments.rows).state_dict())
-        model.to(dev)
-        objective = PriorObjective(
-            model,
-            SegmentBatches(train_segments, model.normalizer, dev),
-            SegmentBatches(val_segments, model.normalizer, dev)
-            if val_segments and len(val_segments.starts)
-            else None,
-            config,
-        )
-        run_config = prior_run_config(dataset, view, config)
-        result = train(
-            objective,
-            directory=directory,
-            config=run_config,
-            steps=config.steps,
-            checkpoint_every=config.checkpoint_every,
-            val_every=config.val_every,
-            resume=resume,
-            fresh=fresh,
-            logger=logger,
-            description="train-prior",
-        )
-        metrics = {k: round(v, 6) for k, v in result.final.items()}
-        metrics.update(
-            {
-                "steps": float(result.steps),
-                "parameters": float(sum(p.numel() for p in model.parameters())),
-            }
-        )
-        return publish(
-            store,
-            "prior",
-            name,
-            result,
-            weights={MODEL_FILE: objective.ema.state_dict()},
-            config=run_config,
-            parents=[dataset.as_parent("dataset")],
-            metrics=metrics,
-            info={"env": view.env_id, "train_segments": len(train_segments.starts)},
-        )
+            seed_everything(config.seed)
+            model = build_prior(view.episodes.obs_dim, view.episodes.act_dim, config)
+            model.normalizer.load_state_dict(Normalizer.fit(train_segments.rows).state_dict())
+            model.to(dev)
+            objective = PriorObjective(
+                model,
+                SegmentBatches(train_segments, model.normalizer, dev),
+                SegmentBatches(val_segments, model.normalizer, dev)
+                if val_segments and len(val_segments.starts)
+                else None,
+                config.model_copy(update={"batch_size": rows}),
+            )
+            run_config = prior_run_config(dataset, view, config)
+            result = train(
+                objective,
+                directory=directory,
+                config=run_config,
+                steps=config.steps,
+                checkpoint_every=config.checkpoint_every,
+                val_every=config.val_every,
+                resume=resume,
+                fresh=fresh,
+                logger=logger,
+                description="train-prior",
+                share=share,
+            )
+            metrics = {k: round(v, 6) for k, v in result.final.items()}
+            metrics.update(
+                {
+                    "steps": float(result.steps),
+                    "parameters": float(sum(p.numel() for p in model.parameters())),
+                }
+            )
+            return publish(
+                store,
+                "prior",
+                name,
+                result,
+                weights={MODEL_FILE: objective.ema.state_dict()},
+                config=run_config,
+                parents=[dataset.as_parent("dataset")],
+                metrics=metrics,
+                info={"env": view.env_id, "train_segments": len(train_segments.starts)},
+            )
 
 
 def prior_run_config(dataset: Artifact, view: DatasetView, config: PriorConfig) -> dict[str, Any]:
