@@ -21,10 +21,11 @@ from pathlib import Path
 import torch
 
 from didi_cli.progress import phase
+from didi_cli.train import distributed
 from didi_cli.version import __version__
 
 Bank = tuple[torch.Tensor, torch.Tensor]  # (count start states, (count, S, H, D) samples)
-FORMAT = 1  # bumped when what a bank holds, or how it is drawn, changes
+FORMAT = 2  # bumped when what a bank holds, or how it is drawn, changes
 
 
 class BankCache:
@@ -44,14 +45,18 @@ class BankCache:
     def fetch(self, key: str, draw: Callable[[], Bank], device: torch.device) -> Bank:
         """The bank of ``key``: loaded when kept, else drawn and kept."""
         path = self.directory / f"{key}.pt" if self.directory is not None else None
-        if path is not None and path.is_file():
+        # in a distributed run rank 0 decides, since every rank must join a draw
+        usable = path is not None and distributed.agree(
+            lambda: path.is_file() and self._load(path, torch.device("cpu")) is not None
+        )
+        if usable and path is not None:
             kept = self._load(path, device)
             if kept is not None:
                 with phase("prior samples (kept from an earlier run)", 1) as advance:
                     advance(1)
                 return kept
         bank = draw()
-        if path is not None:
+        if path is not None and distributed.world().main:
             self._keep(path, bank)
         return bank
 

@@ -152,13 +152,17 @@ class DIDIObjective:
             torch.manual_seed(seed)
             chosen = starts[torch.randperm(starts.shape[0], device=starts.device)[:count]]
             repeated = chosen.repeat_interleave(c.bank_samples, dim=0)
-            samples = []
-            with phase("prior samples", len(repeated), unit="samples") as advance:
-                for part in repeated.split(1024):
-                    samples.append(self.prior.sample(part, c.bank_steps))
-                    advance(sum(len(x) for x in samples))
-        bank = torch.cat(samples).reshape(len(chosen), c.bank_samples, *samples[0].shape[1:])
-        return chosen, bank
+        with phase("prior samples", len(repeated), unit="samples") as advance:
+            # chunks spread over the ranks of a distributed run, each under its own seed:
+            # the same bank for any number of processes
+            flat = distributed.sample_in_shards(
+                lambda part: self.prior.sample(part, c.bank_steps),
+                repeated,
+                seed=seed,
+                chunk=1024,
+                advance=advance,
+            )
+        return chosen, flat.reshape(len(chosen), c.bank_samples, *flat.shape[1:])
 
     def modules(self) -> dict[str, torch.nn.Module]:
         mods: dict[str, torch.nn.Module] = {"policy": self.policy, "discriminator": self.disc}
