@@ -61,8 +61,9 @@ def _command(kind: str, name: str, steps: int, every: int) -> list[str]:
 
 
 def _didi(store: Path, args: list[str]) -> subprocess.Popen[str]:
-    # one thread: the runs do not contend with each other's kernels for the two cores
-    env = {**os.environ, "DIDI_STORE": str(store), "OMP_NUM_THREADS": "1"}
+    # one thread, pinned: the runs do not contend for the cores, and every run (killed,
+    # resumed or uninterrupted) splits its reductions alike, whatever the load
+    env = {**os.environ, "DIDI_STORE": str(store), "OMP_NUM_THREADS": "1", "DIDI_THREADS": "1"}
     return subprocess.Popen(
         [sys.executable, "-m", "didi_cli", *args],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,

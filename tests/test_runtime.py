@@ -76,3 +76,24 @@ def test_a_bar_keeps_its_count_and_eta_at_80_columns_whatever_the_losses() -> No
     assert drawn and all(len(f) <= 80 for f in frames)
     assert "710/1500" in drawn[-1] and "term_0=0.123" in drawn[-1]
     assert any("32/64" in f for f in frames)
+
+
+def test_a_resumed_run_takes_its_thread_count_unless_one_is_asked_for(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    import torch
+
+    from didi_cli.runtime import keep_threads, set_threads
+
+    before = torch.get_num_threads()
+    try:
+        monkeypatch.delenv(THREADS_ENV, raising=False)
+        monkeypatch.setattr("os.getloadavg", lambda: (64.0, 0.0, 0.0))
+        assert set_threads(None) == 1  # chosen by the load
+        keep_threads(2)
+        assert torch.get_num_threads() == 2  # the run started with 2: resumed with 2
+        set_threads(1)  # --threads 1
+        keep_threads(2)
+        assert torch.get_num_threads() == 1
+    finally:
+        torch.set_num_threads(before)

@@ -48,10 +48,24 @@ def thread_choice(requested: int | None) -> tuple[int, str]:
     return threads, f"{cpus} CPUs less a load of {busy:.1f}"
 
 
+_pinned: list[bool] = [False]  # --threads or DIDI_THREADS chose the count, not the load
+
+
 def set_threads(requested: int | None) -> int:
     """Sets torch's intra-op threads for this process; returns the count chosen."""
     import torch
 
-    threads, _ = thread_choice(requested)
+    threads, why = thread_choice(requested)
+    _pinned[0] = why in ("--threads", THREADS_ENV)
     torch.set_num_threads(threads)
     return threads
+
+
+def keep_threads(count: int | None) -> None:
+    """A resumed run takes the thread count it started with, unless one was asked for:
+    torch's reductions split differently over another count, and the resumed weights
+    would no longer equal an uninterrupted run's."""
+    import torch
+
+    if count is not None and count > 0 and not _pinned[0] and count != torch.get_num_threads():
+        torch.set_num_threads(count)

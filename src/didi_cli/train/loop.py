@@ -52,6 +52,7 @@ from torch import nn
 from didi_cli.errors import DidiError, ExitCode, StoreError, UsageError
 from didi_cli.models.weights import save_torch
 from didi_cli.progress import phase
+from didi_cli.runtime import keep_threads
 from didi_cli.store import Artifact, Store, check_name, writing
 from didi_cli.train import distributed
 from didi_cli.train.loggers import Logger, NoLogger, Status, open_logger, require
@@ -126,6 +127,15 @@ def finished_run(store: Store, kind: str, name: str, directory: Path) -> Artifac
     return None
 
 
+def _run_facts(directory: Path) -> dict[str, Any]:
+    """run.json of a run directory ({} where it cannot be read)."""
+    try:
+        facts = json.loads((directory / RUN_FILE).read_text())
+    except (OSError, ValueError):
+        return {}
+    return facts if isinstance(facts, dict) else {}
+
+
 def _run_id(path: Path) -> str | None:
     """The id in a run directory's run.json, or in the file ``path`` itself."""
     try:
@@ -181,7 +191,7 @@ def train(
     ckpt_path = directory / CHECKPOINT
     opened: list[Logger] = []
 
-    def open_run() -> tuple[int, dict[str, Any] | None, str]:
+    def open_run() -> tuple[int, dict[str, Any] | None, str, int | None]:
         """Rank 0: the checks, the checkpoint, the logger and the run directory."""
         if ckpt_path.exists() and not (resume or fresh):
             raise UsageError(
@@ -208,16 +218,19 @@ def train(
                 else:
                     remove_run(directory)
                     directory.mkdir(parents=True, exist_ok=True)
-                    _write_atomic(directory / RUN_FILE, json.dumps({"run_id": run_id}) + "\n")
+                    facts = {"run_id": run_id, "threads": torch.get_num_threads()}
+                    _write_atomic(directory / RUN_FILE, json.dumps(facts) + "\n")
             curves.log_hparams(config)
         except BaseException:
             curves.close("failed")
             raise
         opened.append(curves)
-        return start, state, run_id
+        threads = _run_facts(directory).get("threads") if resuming else None
+        return start, state, run_id, threads if isinstance(threads, int) else None
 
     # the other ranks get the checkpoint from rank 0: no file system need be shared
-    start, state, run_id = distributed.agree(open_run)
+    start, state, run_id, threads = distributed.agree(open_run)
+    keep_threads(threads)
     if state is not None:
         _apply_checkpoint(objective, state, w.rank)
     elif w.size > 1:
