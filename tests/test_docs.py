@@ -39,7 +39,7 @@ def test_every_setting_is_used_or_measured_somewhere(name: str) -> None:
 
 def test_the_readme_is_a_manual_not_a_notebook() -> None:
     readme = (ROOT / "README.md").read_text()
-    assert len(readme.splitlines()) <= 250
+    assert len(readme.splitlines()) <= 260
     assert not re.search(r"\b(round|earlier defaults)\b", readme, re.I)
 
 

@@ -58,7 +58,9 @@ SetOpt = Annotated[
     list[str] | None, typer.Option("--set", help="Override a config value: key=value (repeatable).")
 ]
 
-DeviceOpt = Annotated[str, typer.Option("--device", help="cpu | cuda | auto.")]
+DeviceOpt = Annotated[
+    str, typer.Option("--device", help="cpu | cuda | cuda:N | mps | auto (default: auto).")
+]
 ThreadsOpt = Annotated[
     int | None,
     typer.Option(
