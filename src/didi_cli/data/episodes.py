@@ -41,6 +41,9 @@ class Episodes:
     rewards: FloatArray
     terminals: BoolArray
     timeouts: BoolArray
+    # (N, obs_dim + act_dim) where observations and actions are its column views (as
+    # read_episodes makes them): segment rows without a second copy of the data
+    rows: FloatArray | None = field(default=None, compare=False, repr=False)
 
     @property
     def num_transitions(self) -> int:
@@ -169,13 +172,17 @@ def validate(episodes: Episodes, *, source: str) -> None:
             )
     for key in ("observations", "actions", "rewards"):
         values = getattr(episodes, key)
-        bad = ~np.isfinite(values)
-        if bad.any():
-            row = int(np.argwhere(bad)[0][0])
-            raise DataError(
-                f"{source}: '{key}' holds {int(bad.sum())} NaN or inf values (first at row {row})",
-                hint="clean or drop those transitions before importing",
-            )
+        for start in range(0, n, BLOCK):  # blockwise: a mask of the whole is a copy's worth
+            bad = ~np.isfinite(values[start : start + BLOCK])
+            if bad.any():
+                row = start + int(np.argwhere(bad)[0][0])
+                count = sum(
+                    int((~np.isfinite(values[i : i + BLOCK])).sum()) for i in range(0, n, BLOCK)
+                )
+                raise DataError(
+                    f"{source}: '{key}' holds {count} NaN or inf values (first at row {row})",
+                    hint="clean or drop those transitions before importing",
+                )
     if not (episodes.terminals[-1] or episodes.timeouts[-1]):
         raise DataError(
             f"{source}: the last transition ends no episode",
@@ -282,6 +289,53 @@ def check_fits(
 def read_h5_array(group: Any, name: str, *, source: str, memory: int | None = None) -> np.ndarray:
     """``group[name]`` read whole, after checking that it is a numeric dataset whose data
     the file actually holds (a chunk never written reads as zeros) and that fits in memory."""
+    item = checked_dataset(group, name, source=source, memory=memory)
+    try:
+        return np.asarray(item[()])
+    except (OSError, ValueError, TypeError) as exc:
+        raise _unreadable(source, name, exc) from None
+
+
+def _unreadable(source: str, name: str, exc: BaseException) -> DataError:
+    return DataError(
+        f"{source}: '{name}' could not be read ({first_line(exc)})",
+        hint="the file is truncated or corrupt: download or export it again",
+    )
+
+
+BLOCK = 1 << 20  # rows read (and checked) at a time: the only temporary of a whole read
+
+
+def _read_rows(f: Any, source: str) -> tuple[FloatArray, int]:
+    """(rows, obs_dim): observations and actions read into one (N, obs_dim + act_dim)
+    float32 buffer, block by block, so that training's segment rows are the data itself
+    and not a second copy of it."""
+    obs, act = (checked_dataset(f, key, source=source) for key in ("observations", "actions"))
+    n = int(obs.shape[0]) if obs.ndim else 0
+    if act.ndim == 0 or act.shape[0] != n:
+        raise DataError(
+            f"{source}: 'actions' has {act.shape[0] if act.ndim else 0} rows but "
+            f"'observations' has {n}",
+            hint="every array needs one row per transition",
+        )
+    do, da = (math.prod(item.shape[1:]) for item in (obs, act))
+    rows = np.empty((n, do + da), dtype=np.float32)
+    for name, item, cols in (
+        ("observations", obs, slice(0, do)),
+        ("actions", act, slice(do, None)),
+    ):
+        try:
+            for a in range(0, n, BLOCK):
+                b = min(n, a + BLOCK)
+                rows[a:b, cols] = np.asarray(item[a:b], dtype=np.float32).reshape(b - a, -1)
+        except (OSError, ValueError, TypeError) as exc:
+            raise _unreadable(source, name, exc) from None
+    return rows, do
+
+
+def checked_dataset(group: Any, name: str, *, source: str, memory: int | None = None) -> Any:
+    """``group[name]`` once it is known to be a numeric dataset the file holds the data of
+    and that fits in memory (not read yet)."""
     import h5py
 
     if name not in group:
@@ -297,13 +351,7 @@ def read_h5_array(group: Any, name: str, *, source: str, memory: int | None = No
     _check_allocated(item, name=name, source=source)  # what the file holds, before its size
     available = available_memory() if memory is None else memory
     check_fits(shape, item.dtype, name=name, source=source, memory=available)
-    try:
-        return np.asarray(item[()])
-    except (OSError, ValueError, TypeError) as exc:
-        raise DataError(
-            f"{source}: '{name}' could not be read ({first_line(exc)})",
-            hint="the file is truncated or corrupt: download or export it again",
-        ) from None
+    return item
 
 
 def _check_allocated(item: Any, *, name: str, source: str) -> None:
@@ -334,10 +382,12 @@ def read_episodes(path: Path) -> Episodes:
                 f"{path} lacks the key(s) {', '.join(missing)}",
                 hint=f"a didi dataset file holds {', '.join(CANONICAL_KEYS)}",
             )
-        arrays = {k: read_h5_array(f, k, source=str(path)) for k in CANONICAL_KEYS}
+        rows, d = _read_rows(f, str(path))
+        arrays = {k: read_h5_array(f, k, source=str(path)) for k in CANONICAL_KEYS[2:]}
     episodes = Episodes(
-        observations=_as_2d(np.asarray(arrays["observations"])),
-        actions=_as_2d(np.asarray(arrays["actions"])),
+        observations=rows[:, :d],
+        actions=rows[:, d:],
+        rows=rows,
         rewards=np.asarray(arrays["rewards"], dtype=np.float32).reshape(-1),
         terminals=np.asarray(arrays["terminals"], dtype=bool).reshape(-1),
         timeouts=np.asarray(arrays["timeouts"], dtype=bool).reshape(-1),

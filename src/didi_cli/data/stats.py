@@ -8,14 +8,30 @@ import numpy as np
 
 from didi_cli.data.episodes import Episodes, EvalLabels
 
+BLOCK = 1 << 18  # rows at a time: statistics in float64 without a float64 copy of the data
+
 
 def _per_dim(values: np.ndarray) -> dict[str, list[float]]:
-    as64 = values.astype(np.float64)
+    """Mean, std, min and max per column, in float64, block by block (the blocks' means
+    and squared deviations merged exactly, Chan et al.'s pairwise update)."""
+    n, mean, m2 = 0, np.zeros(values.shape[1]), np.zeros(values.shape[1])
+    low = np.full(values.shape[1], np.inf)
+    high = np.full(values.shape[1], -np.inf)
+    for a in range(0, len(values), BLOCK):
+        block = values[a : a + BLOCK].astype(np.float64)
+        k, block_mean = len(block), block.mean(axis=0)
+        block_m2 = ((block - block_mean) ** 2).sum(axis=0)
+        delta = block_mean - mean
+        mean = mean + delta * k / (n + k)
+        m2 = m2 + block_m2 + delta**2 * n * k / (n + k)
+        n += k
+        low, high = np.minimum(low, block.min(axis=0)), np.maximum(high, block.max(axis=0))
+    std = np.sqrt(m2 / max(n, 1))
     return {
-        "mean": [round(float(v), 6) for v in as64.mean(axis=0)],
-        "std": [round(float(v), 6) for v in as64.std(axis=0)],
-        "min": [round(float(v), 6) for v in as64.min(axis=0)],
-        "max": [round(float(v), 6) for v in as64.max(axis=0)],
+        "mean": [round(float(v), 6) for v in mean],
+        "std": [round(float(v), 6) for v in std],
+        "min": [round(float(v), 6) for v in low],
+        "max": [round(float(v), 6) for v in high],
     }
 
 

@@ -41,8 +41,22 @@ class Segments:
 
     @cached_property
     def rows(self) -> npt.NDArray[np.float32]:
-        """(N, obs_dim + act_dim): every transition as a segment row."""
+        """(N, obs_dim + act_dim): every transition as a segment row (the episodes' own
+        buffer where they were read into one)."""
+        if self.episodes.rows is not None:
+            return self.episodes.rows
         return np.concatenate([self.episodes.observations, self.episodes.actions], axis=1)
+
+    def spans(self, episode_ids: IntArray) -> list[tuple[int, int]]:
+        """The row ranges of those episodes, neighbours merged."""
+        merged: list[tuple[int, int]] = []
+        starts, ends = self.episodes.episode_starts, self.episodes.episode_ends
+        for a, b in zip(starts[episode_ids].tolist(), ends[episode_ids].tolist(), strict=True):
+            if merged and merged[-1][1] == a:
+                merged[-1] = (merged[-1][0], b)
+            else:
+                merged.append((a, b))
+        return merged
 
     def gather(self, index: IntArray) -> npt.NDArray[np.float32]:
         """(len(index), H, obs_dim + act_dim) segments."""

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 import numpy.typing as npt
 import torch
@@ -23,11 +25,18 @@ class Normalizer(nn.Module):
         self.register_buffer("high", torch.ones(dim))
 
     @classmethod
-    def fit(cls, data: npt.NDArray[np.floating]) -> Normalizer:
+    def fit(
+        cls, data: npt.NDArray[np.floating], spans: Sequence[tuple[int, int]] | None = None
+    ) -> Normalizer:
+        """The range of ``data``'s rows (of ``spans`` of them only: the training episodes'),
+        read in place: a minimum and a maximum are exact in the data's own precision."""
         norm = cls(data.shape[-1])
-        flat = data.reshape(-1, data.shape[-1]).astype(np.float64)
-        norm.low.copy_(torch.as_tensor(flat.min(axis=0), dtype=torch.float32))
-        norm.high.copy_(torch.as_tensor(flat.max(axis=0), dtype=torch.float32))
+        flat = data.reshape(-1, data.shape[-1])
+        parts = [flat[a:b] for a, b in spans if b > a] if spans is not None else [flat]
+        low = np.min([p.min(axis=0) for p in parts], axis=0)
+        high = np.max([p.max(axis=0) for p in parts], axis=0)
+        norm.low.copy_(torch.as_tensor(low, dtype=torch.float32))
+        norm.high.copy_(torch.as_tensor(high, dtype=torch.float32))
         return norm
 
     def _scale(self) -> torch.Tensor:

@@ -39,7 +39,8 @@ class BankCache:
         # didi's version too: a change to how the prior samples must not reuse old banks
         facts = [FORMAT, __version__, self.prior_digest, settings]
         digest.update(json.dumps(facts, sort_keys=True).encode())
-        digest.update(starts.detach().to("cpu", torch.float32).contiguous().numpy().tobytes())
+        # the buffer itself, hashed in place (tobytes would copy every start state)
+        digest.update(starts.detach().to("cpu", torch.float32).contiguous().numpy().data)
         return digest.hexdigest()[:32]
 
     def fetch(self, key: str, draw: Callable[[], Bank], device: torch.device) -> Bank:

@@ -38,8 +38,10 @@ class SegmentBatches:
     """Normalised segments on the device, drawn by index arithmetic (no copies per batch)."""
 
     def __init__(self, segments: Segments, normalizer: Normalizer, device: torch.device) -> None:
-        rows = torch.as_tensor(segments.rows, device=device)
-        self.rows = normalizer.to(device).normalize(rows)
+        # the raw rows (on the CPU the data's own memory), each batch normalised as drawn:
+        # a normalised copy of every row would double what training holds
+        self.rows = torch.as_tensor(segments.rows, device=device)
+        self.normalizer = normalizer.to(device)
         self.starts = torch.as_tensor(segments.starts, device=device)
         self.ends = torch.as_tensor(segments.ends, device=device)  # padded segments stop here
         self.firsts = torch.as_tensor(segments.firsts, device=device)
@@ -54,14 +56,16 @@ class SegmentBatches:
 
     def take(self, idx: torch.Tensor) -> torch.Tensor:
         rows = self.starts[idx][:, None] + self.offsets[None, :]
-        return self.rows[torch.minimum(rows, self.ends[idx][:, None] - 1)]
+        return self.normalizer.normalize(
+            self.rows[torch.minimum(rows, self.ends[idx][:, None] - 1)]
+        )
 
     def past(self, idx: torch.Tensor, steps: int) -> torch.Tensor:
         """(B, steps, D): the ``steps`` rows before each segment's first, oldest first; at
         an episode's start, its first row stands in for the rows before it."""
         back = torch.arange(steps, 0, -1, device=self.starts.device)
         rows = self.starts[idx][:, None] - back[None, :]
-        return self.rows[torch.maximum(rows, self.firsts[idx][:, None])]
+        return self.normalizer.normalize(self.rows[torch.maximum(rows, self.firsts[idx][:, None])])
 
 
 class PriorObjective:
@@ -142,7 +146,9 @@ def train_prior(
                 return done
             seed_everything(config.seed)
             model = build_prior(view.episodes.obs_dim, view.episodes.act_dim, config)
-            model.normalizer.load_state_dict(Normalizer.fit(train_segments.rows).state_dict())
+            # fitted on the training episodes alone, as the validation set is held out
+            fitted = Normalizer.fit(segments.rows, segments.spans(view.train_ids))
+            model.normalizer.load_state_dict(fitted.state_dict())
             model.to(dev)
             objective = PriorObjective(
                 model,
