@@ -4,9 +4,12 @@ batch 1, on CPU (or --device cuda).
 
     python benchmarks/plan_latency.py --skills skills/NAME --store artifacts
     python benchmarks/plan_latency.py --skills skills/NAME --write results/inference.md
+    python benchmarks/plan_latency.py --shapes authors --device cuda    # untrained networks
 
 Prints one JSON object (median and p90 per side and the ratio of medians); --write also
-writes it as a Markdown report with the command and the machine.
+writes it as a Markdown report with the command and the machine. Without --skills both
+sides are untrained networks of --shapes (benchmarks/train_speed.py's) at didi's default
+settings: they cost what trained ones of the same shapes cost.
 """
 
 from __future__ import annotations
@@ -19,9 +22,15 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
+
+if TYPE_CHECKING:
+    from didi_cli.skills import Skills
+    from didi_cli.skills.config import PlannerConfig
+    from didi_cli.skills.planner import DiffuserPlanner
 
 
 def timed(fn: Callable[[], object], calls: int, warmup: int) -> np.ndarray:
@@ -35,12 +44,38 @@ def timed(fn: Callable[[], object], calls: int, warmup: int) -> np.ndarray:
     return np.asarray(out) * 1e3
 
 
+def untrained(name: str, settings: PlannerConfig, device: str) -> tuple[Skills, DiffuserPlanner]:
+    """(skills, planner) of untrained networks of shapes ``name``, at didi's defaults: the
+    planner over a prior of the skills' shapes, guided by a discriminator, executing
+    through the skills' executor, as ``load_planner`` builds it from an artifact."""
+    from act_latency import untrained_skills  # beside this file
+    from didi_cli.models.diffusion import DiffusionPrior, PriorConfig
+    from didi_cli.models.skills import Discriminator
+    from didi_cli.skills.config import SkillConfig
+    from didi_cli.skills.planner import DiffuserPlanner
+    from train_speed import shapes
+
+    shape, c = shapes()[name], SkillConfig()
+    skills = untrained_skills(shape, device)
+    prior_config = PriorConfig(horizon=shape.horizon, dim_mults=shape.dim_mults)
+    prior = DiffusionPrior(shape.obs_dim, shape.act_dim, prior_config)
+    disc = Discriminator(
+        shape.obs_dim, shape.horizon, c.skills, c.disc_hidden, with_start=c.disc_start,
+        act_dim=shape.act_dim, with_actions=c.disc_actions, feature=c.disc_feature,
+    )  # fmt: skip
+    planner = DiffuserPlanner(
+        prior, disc, c.skills, settings, executor=skills.executor, device=device
+    )
+    return skills, planner
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("--skills", required=True, help="a DIDI skills artifact")
+    parser.add_argument("--skills", help="a DIDI skills artifact; default: untrained, --shapes")
     parser.add_argument("--store", default=None)
+    parser.add_argument("--shapes", default="default", choices=["default", "authors"])
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--act-calls", type=int, default=300)
@@ -54,16 +89,24 @@ def main() -> None:
     from didi_cli.skills.config import PlannerConfig
     from didi_cli.store import Store
 
-    store = Store(args.store)
-    skills = load_skill_library(store.resolve(args.skills), device=args.device)
     settings = PlannerConfig(plans=args.plans, steps=args.steps)
-    planner = load_planner(store, store.resolve(args.skills), settings, device=args.device)
+    if args.skills:
+        store = Store(args.store)
+        skills = load_skill_library(store.resolve(args.skills), device=args.device)
+        planner = load_planner(store, store.resolve(args.skills), settings, device=args.device)
+        label = skills.artifact.ref if skills.artifact is not None else args.skills
+        shapes = "artifact"
+    else:
+        skills, planner = untrained(args.shapes, settings, args.device)
+        label, shapes = f"untrained {args.shapes}-size", args.shapes
     obs = np.random.default_rng(0).uniform(100, 400, skills.obs_dim).astype(np.float32)
     act_ms = timed(lambda: skills.act(obs, 0), args.act_calls, warmup=30)
     plan_ms = timed(lambda: planner.act(obs, 0), args.plan_calls, warmup=1)
     params = sum(p.numel() for p in planner.prior.parameters())
     report = {
-        "skills": skills.artifact.ref,
+        "bench": "plan",
+        "skills": label,
+        "shapes": shapes,
         "device": args.device,
         "threads": args.threads,
         "prior_parameters": params,
