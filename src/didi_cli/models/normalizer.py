@@ -52,5 +52,10 @@ class Normalizer(nn.Module):
         d = x.shape[-1]
         return (x - ((self.low + self.high) / 2)[:d]) / self._scale()[:d]
 
+    def normalize_leading_(self, x: torch.Tensor) -> torch.Tensor:
+        """``normalize_leading`` in place, for a tensor the caller owns (no second copy)."""
+        d = x.shape[-1]
+        return x.sub_(((self.low + self.high) / 2)[:d]).div_(self._scale()[:d])
+
     def unnormalize(self, x: torch.Tensor) -> torch.Tensor:
         return x * self._scale() + (self.low + self.high) / 2

@@ -545,7 +545,8 @@ def _didi_objective(
     )
 
     def norm_states(raw: np.ndarray) -> torch.Tensor:
-        return policy.normalize_state(torch.as_tensor(raw, device=dev))
+        # raw is _start_states' own copy: normalised in place rather than copied again
+        return policy.normalizer.normalize_leading_(torch.as_tensor(raw, device=dev))
 
     val_ids = view.val_ids if len(view.val_ids) else view.train_ids
     early = (config.early_fraction, horizon)

@@ -91,11 +91,18 @@ def fit_inverse_dynamics(
     the held-out episodes' (the normalised actions)."""
     dev = next(idm.parameters()).device
     episodes, k = view.episodes, idm.lookahead
-    rows = torch.as_tensor(
-        np.concatenate([episodes.observations, episodes.actions], axis=1), device=dev
-    )
-    norm = normalizer.normalize(rows.float())
-    states, actions = norm[:, : idm.obs_dim], norm[:, idm.obs_dim :]
+    raw = episodes.rows
+    if raw is None:
+        raw = np.concatenate([episodes.observations, episodes.actions], axis=1)
+    # the rows as they are (on the CPU the data's own memory), normalised as each batch is
+    # drawn: a normalised copy of every row would double what the fit holds
+    rows, d = torch.as_tensor(raw, device=dev), idm.obs_dim
+
+    def states(t: torch.Tensor) -> torch.Tensor:
+        return normalizer.normalize_leading(rows[t, :d])
+
+    def actions(t: torch.Tensor) -> torch.Tensor:
+        return normalizer.normalize(rows[t])[:, d:]
 
     def pairs(ids: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
         """(rows t, rows k steps on or the episode's last row): near its end an episode's
@@ -114,17 +121,17 @@ def fit_inverse_dynamics(
         )
     if len(val_t) == 0:
         val_t, val_l = train_t, train_l
-    later_of = torch.zeros(len(states), dtype=torch.long, device=dev)
+    later_of = torch.zeros(len(rows), dtype=torch.long, device=dev)
     later_of[train_t] = train_l
     gen = torch.Generator(device="cpu").manual_seed(seed + 11)
     fit(
         idm,
-        lambda t: F.mse_loss(idm(states[t], states[later_of[t]]), actions[t]),
+        lambda t: F.mse_loss(idm(states(t), states(later_of[t])), actions(t)),
         train_t,
         steps,
         gen,
         "inverse dynamics",
     )
     with torch.no_grad():
-        pred = idm(states[val_t], states[val_l])
-    return {"inverse_dynamics/heldout_r2": r_squared(pred, actions[val_t])}
+        pred = idm(states(val_t), states(val_l))
+    return {"inverse_dynamics/heldout_r2": r_squared(pred, actions(val_t))}
