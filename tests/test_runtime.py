@@ -6,6 +6,7 @@ import io
 import re
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
+from pathlib import Path
 
 import pytest
 from rich.console import Console
@@ -97,3 +98,15 @@ def test_a_resumed_run_takes_its_thread_count_unless_one_is_asked_for(
         assert torch.get_num_threads() == 1
     finally:
         torch.set_num_threads(before)
+
+
+def test_doctor_says_the_threads_and_what_the_store_keeps(tmp_path: Path) -> None:
+    from conftest import run_cli
+
+    (tmp_path / ".banks").mkdir()
+    (tmp_path / ".banks" / "kept.pt").write_bytes(b"x" * 2**20)
+    out = run_cli("doctor", "--store", str(tmp_path), "--json")
+    assert out.code == 0, out.stderr
+    report = out.json()
+    assert isinstance(report["threads"], int) and report["threads"] >= 1
+    assert report["store_kept_mb"] == {".banks": 1.0}

@@ -6,6 +6,7 @@ import importlib.metadata
 import os
 import platform
 import sys
+from pathlib import Path
 
 from rich.table import Table
 
@@ -27,6 +28,10 @@ _PACKAGES = (
     "numcodecs",
     "mujoco",
 )
+
+
+def _size(folder: Path) -> int:
+    return sum(p.stat().st_size for p in folder.rglob("*") if p.is_file())
 
 
 def doctor(store: StoreOpt = None, json_: JsonOpt = False) -> None:
@@ -54,6 +59,12 @@ def doctor(store: StoreOpt = None, json_: JsonOpt = False) -> None:
         "threads_why": why,
         "store": str(root),
         "store_artifacts": len(Store(root).list()),
+        # what didi keeps beside the artifacts; each may be deleted to reclaim the space
+        "store_kept_mb": {
+            part: round(_size(root / part) / 2**20, 1)
+            for part in (".banks", ".downloads", ".logs", ".runs")
+            if (root / part).is_dir()
+        },
         "MUJOCO_GL": os.environ.get("MUJOCO_GL"),
     }
     if json_:
