@@ -613,6 +613,9 @@ def resolve_device(device: str) -> torch.device:
                 f"--device {device} under torchrun: each process takes the GPU of its LOCAL_RANK",
                 hint="pass --device cuda (or auto), and CUDA_VISIBLE_DEVICES to choose GPUs",
             )
+        # TF32 matmuls and convolutions where the GPU has them (torch leaves matmuls off)
+        torch.set_float32_matmul_precision("high")
+        torch.backends.cudnn.allow_tf32 = True
         chosen = int(index) if index else local
         if chosen is None:
             return torch.device("cuda")
