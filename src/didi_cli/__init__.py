@@ -11,18 +11,6 @@ from typing import TYPE_CHECKING, Any
 
 from didi_cli.version import __version__
 
-_API = (
-    "Controller",
-    "Skills",
-    "evaluate",
-    "fetch_data",
-    "finetune",
-    "interpolate",
-    "load_skills",
-    "stitch",
-    "train_prior",
-    "train_skills",
-)
 __all__ = [
     "Controller",
     "Skills",
@@ -36,6 +24,8 @@ __all__ = [
     "train_prior",
     "train_skills",
 ]
+
+_API = frozenset(__all__) - {"__version__"}  # what loads lazily from didi_cli.api
 
 if TYPE_CHECKING:
     from didi_cli.api import (

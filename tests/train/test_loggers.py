@@ -12,8 +12,6 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-import torch
-from torch import nn
 
 from conftest import Result, copy_trained
 from didi_cli import progress
@@ -23,34 +21,10 @@ from didi_cli.store import Store
 from didi_cli.train.loggers import flat_params, require, tensorboard_dir
 from didi_cli.train.loop import hold_run, read_metrics, train
 from helpers import TINY_PRIOR, TINY_SKILLS
+from train.tiny import TinyObjective
 
 Didi = Callable[..., Result]
 CONFIG = {"learning_rate": 0.1, "dim_mults": [1, 2], "guide": None, "fast": True}
-
-
-class _Tiny:
-    """A one-weight objective: enough for the loop to log, checkpoint and resume."""
-
-    def __init__(self) -> None:
-        torch.manual_seed(0)
-        self.net = nn.Linear(1, 1)
-        self.opt = torch.optim.SGD(self.net.parameters(), lr=0.1)
-
-    def modules(self) -> dict[str, nn.Module]:
-        return {"net": self.net}
-
-    def optimizers(self) -> dict[str, torch.optim.Optimizer]:
-        return {"net": self.opt}
-
-    def step(self, t: int) -> dict[str, float]:
-        loss = self.net(torch.ones(1, 1)).pow(2).mean()
-        self.opt.zero_grad()
-        loss.backward()
-        self.opt.step()
-        return {"loss": loss.item()}
-
-    def validate(self) -> dict[str, float]:
-        return {}
 
 
 class _Killed(Exception):
@@ -76,7 +50,7 @@ def _killed_at(step: int) -> Iterator[None]:
 
 def _run(directory: Path, logger: str = "csv", *, resume: bool = False, steps: int = 6) -> None:
     with hold_run(directory):
-        train(_Tiny(), directory=directory, config=CONFIG, steps=steps, checkpoint_every=2,
+        train(TinyObjective(), directory=directory, config=CONFIG, steps=steps, checkpoint_every=2,
               val_every=100, resume=resume, fresh=False, log_every=1, logger=logger)  # fmt: skip
 
 

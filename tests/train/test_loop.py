@@ -12,7 +12,6 @@ from pathlib import Path
 
 import pytest
 import torch
-from torch import nn
 
 from didi_cli import progress
 from didi_cli.errors import StoreError, UsageError
@@ -27,36 +26,13 @@ from didi_cli.train.loop import (
     run_dir,
     train,
 )
-
-
-class _Tiny:
-    """A one-weight objective: enough for the loop to run and checkpoint."""
-
-    def __init__(self) -> None:
-        self.net = nn.Linear(1, 1)
-        self.opt = torch.optim.SGD(self.net.parameters(), lr=0.1)
-
-    def modules(self) -> dict[str, nn.Module]:
-        return {"net": self.net}
-
-    def optimizers(self) -> dict[str, torch.optim.Optimizer]:
-        return {"net": self.opt}
-
-    def step(self, t: int) -> dict[str, float]:
-        loss = self.net(torch.ones(1, 1)).pow(2).mean()
-        self.opt.zero_grad()
-        loss.backward()
-        self.opt.step()
-        return {"loss": loss.item()}
-
-    def validate(self) -> dict[str, float]:
-        return {}
+from train.tiny import TinyObjective
 
 
 def _run(directory: Path, *, resume: bool = False, fresh: bool = False) -> int:
     with hold_run(directory):
         result = train(
-            _Tiny(),
+            TinyObjective(),
             directory=directory,
             config={},
             steps=4,
@@ -84,7 +60,7 @@ def test_a_run_held_by_another_process_is_left_alone(tmp_path: Path) -> None:
     assert _run(directory, resume=True) == 4  # and released after a run
 
 
-class _Diverging(_Tiny):
+class _Diverging(TinyObjective):
     """Its loss turns NaN at step ``at`` (1-based), as a too-high learning rate makes it."""
 
     def __init__(self, at: int) -> None:
@@ -116,7 +92,7 @@ def test_resume_without_a_checkpoint_starts_the_run(tmp_path: Path) -> None:
 def test_a_metrics_row_cut_by_a_kill_is_dropped(tmp_path: Path) -> None:
     directory = tmp_path / ".runs" / "prior-x"
     with hold_run(directory):
-        train(_Tiny(), directory=directory, config={}, steps=4, checkpoint_every=2,
+        train(TinyObjective(), directory=directory, config={}, steps=4, checkpoint_every=2,
               val_every=100, resume=False, fresh=False, log_every=1)  # fmt: skip
     metrics = directory / "metrics.csv"
     rows = read_metrics(metrics)
@@ -127,12 +103,12 @@ def test_a_metrics_row_cut_by_a_kill_is_dropped(tmp_path: Path) -> None:
     assert [r[0] for r in read_metrics(metrics)] == [1, 2]
     (directory / "checkpoint.pt").unlink()
     torch.save(  # the checkpoint a kill at step 3 leaves: step 2's
-        {"step": 2, "config": {}, "modules": {"net": _Tiny().net.state_dict()},
-         "optimizers": {"net": _Tiny().opt.state_dict()}, "rng": torch.get_rng_state()},
+        {"step": 2, "config": {}, "modules": {"net": TinyObjective().net.state_dict()},
+         "optimizers": {"net": TinyObjective().opt.state_dict()}, "rng": torch.get_rng_state()},
         directory / "checkpoint.pt",
     )  # fmt: skip
     with hold_run(directory):
-        train(_Tiny(), directory=directory, config={}, steps=4, checkpoint_every=2,
+        train(TinyObjective(), directory=directory, config={}, steps=4, checkpoint_every=2,
               val_every=100, resume=True, fresh=False, log_every=1)  # fmt: skip
     assert [r[0] for r in read_metrics(metrics)] == [1, 2, 3, 4]  # no gap, no repeat
     assert metrics.read_text().count("\n") == 5  # the header and four whole rows
@@ -167,9 +143,11 @@ def test_run_names_are_checked_before_they_become_paths(tmp_path: Path) -> None:
 def test_a_stop_signal_checkpoints_whole_steps_and_resumes_to_the_same_weights(
     tmp_path: Path, sig: signal.Signals
 ) -> None:
-    def run(directory: Path, steps: int, *, resume: bool = False, stop_at: int = -1) -> _Tiny:
+    def run(
+        directory: Path, steps: int, *, resume: bool = False, stop_at: int = -1
+    ) -> TinyObjective:
         torch.manual_seed(0)
-        objective = _Tiny()
+        objective = TinyObjective()
 
         @contextmanager
         def display(description: str, total: int | None, unit: str) -> Iterator[Advance]:
