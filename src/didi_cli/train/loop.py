@@ -654,46 +654,24 @@ def publish(
 ) -> Any:
     """Publishes the finished run as ``kind/name``: state dicts, metrics CSV, manifest
     (rank 0 alone; every rank returns the artifact)."""
-    return distributed.agree(
-        lambda: _publish(
-            store,
-            kind,
-            name,
-            result,
-            weights=weights,
-            config=config,
-            parents=parents,
-            metrics=metrics,
-            info=info,
-        )
-    )
 
+    def write() -> Any:
+        with store.draft(kind, name) as draft:
+            for file, state in weights.items():
+                save_torch({k: v.detach().cpu() for k, v in state.items()}, draft.dir / file)
+            shutil.copy(result.run_dir / METRICS, draft.dir / METRICS)
+            draft.config = config
+            draft.parents = parents
+            draft.metrics = metrics
+            draft.info = {
+                "train_seconds": round(result.seconds, 1),
+                "resumed_from_step": result.resumed_from,
+                "run_id": result.run_id,
+                **(info or {}),
+            }
+        facts = json.dumps({"run_id": result.run_id}) + "\n"
+        _write_atomic(_last_run_file(result.run_dir), facts)
+        remove_run(result.run_dir)
+        return draft.artifact
 
-def _publish(
-    store: Store,
-    kind: str,
-    name: str,
-    result: RunResult,
-    *,
-    weights: dict[str, dict[str, torch.Tensor]],
-    config: dict[str, Any],
-    parents: list[Any],
-    metrics: dict[str, float],
-    info: dict[str, Any] | None,
-) -> Any:
-    with store.draft(kind, name) as draft:
-        for file, state in weights.items():
-            save_torch({k: v.detach().cpu() for k, v in state.items()}, draft.dir / file)
-        shutil.copy(result.run_dir / METRICS, draft.dir / METRICS)
-        draft.config = config
-        draft.parents = parents
-        draft.metrics = metrics
-        draft.info = {
-            "train_seconds": round(result.seconds, 1),
-            "resumed_from_step": result.resumed_from,
-            "run_id": result.run_id,
-            **(info or {}),
-        }
-    _write_atomic(_last_run_file(result.run_dir), json.dumps({"run_id": result.run_id}) + "\n")
-    remove_run(result.run_dir)
-    return draft.artifact
+    return distributed.agree(write)
