@@ -4,6 +4,9 @@
 (Diffusion Policy's simulator: frictionless block, its centre of gravity and moment), in
 which those demonstrations replay exactly.
 
+``didi/FrankaKitchen-v1``: Gymnasium Robotics' Franka Kitchen, flat and state-resettable
+(envs/kitchen.py; making it needs the kitchen extra).
+
 It also registers ``didi/HalfCheetah-v4``, ``didi/Hopper-v4``, ``didi/Walker2d-v4`` (and
 their ``-v5``): Gymnasium's MuJoCo walkers wrapped to reset to a given state (registering
 needs no mujoco; making one does).
@@ -22,6 +25,13 @@ import gymnasium as gym
 import numpy as np
 import numpy.typing as npt
 
+from didi_cli.envs.kitchen import (
+    EPISODE_STEPS,
+    KITCHEN_ID,
+    TASKS,
+    is_kitchen,
+    kitchen_available,
+)
 from didi_cli.envs.locomotion import (
     LOCOMOTION_IDS,
     didi_locomotion_id,
@@ -46,11 +56,13 @@ from didi_cli.envs.shapes import (
 
 __all__ = [
     "GOAL_POSE",
+    "KITCHEN_ID",
     "LEGACY_PUSHT_ID",
     "LOCOMOTION_IDS",
     "PUSH_ENV_IDS",
     "SHAPES",
     "SUCCESS_COVERAGE",
+    "TASKS",
     "PushEnv",
     "action_bounds",
     "block_polygon",
@@ -94,6 +106,10 @@ def make(env_id: str, render_mode: str | None = None, size: int = 192) -> Any:
         return make_locomotion(env_id, render_mode, size)  # Gymnasium's ids as didi's
     if render_mode is not None and push_shape(env_id) is not None:
         return gym.make(env_id, render_mode=render_mode, render_size=size)
+    if is_kitchen(env_id):
+        if render_mode is None:
+            return gym.make(KITCHEN_ID)
+        return gym.make(KITCHEN_ID, render_mode=render_mode, width=size, height=size)
     # render_mode only when asked: an env without rendering need not take the argument
     return gym.make(env_id) if render_mode is None else gym.make(env_id, render_mode=render_mode)
 
@@ -132,6 +148,8 @@ def simulable(env_id: str | None) -> bool:
     """Whether ``make(env_id)`` can work here (a known id, its physics installed)."""
     if not env_id or env_id not in gym.registry:
         return False
+    if is_kitchen(env_id):
+        return kitchen_available()
     if locomotion_name(env_id) is None:
         return True
     return didi_locomotion_id(env_id) in LOCOMOTION_IDS and mujoco_available()
@@ -162,10 +180,17 @@ def register_envs() -> None:
                 kwargs={"base": base},
             )
 
+    if KITCHEN_ID not in gym.registry:
+        gym.register(
+            id=KITCHEN_ID,
+            entry_point="didi_cli.envs.kitchen:make_kitchen_env",
+            max_episode_steps=EPISODE_STEPS,
+        )
+
 
 def registered_ids() -> list[str]:
     """Every id didi registers with Gymnasium."""
-    return [*PUSH_ENV_IDS.values(), LEGACY_PUSHT_ID, *LOCOMOTION_IDS]
+    return [*PUSH_ENV_IDS.values(), LEGACY_PUSHT_ID, *LOCOMOTION_IDS, KITCHEN_ID]
 
 
 register_envs()

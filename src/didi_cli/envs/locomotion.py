@@ -80,6 +80,13 @@ def _mujoco_warning(message: str) -> None:
         warnings.warn(f"MuJoCo: {message}", RuntimeWarning, stacklevel=2)
 
 
+def mujoco_warnings_as_python() -> None:
+    """Routes MuJoCo's warnings through ``warnings`` (needs mujoco installed)."""
+    import mujoco
+
+    mujoco.set_mju_user_warning(_mujoco_warning)
+
+
 def didi_locomotion_id(env_id: str) -> str:
     """The didi id that wraps Gymnasium's ``env_id`` (``HalfCheetah-v4`` ->
     ``didi/HalfCheetah-v4``); a didi id, or one didi does not wrap, is returned as it is."""
@@ -113,9 +120,7 @@ def state_reset_env(base: str, **kwargs: Any) -> StateReset:
         raise UsageError(
             f"{base} needs the mujoco package, which is not installed", hint=INSTALL_HINT
         )
-    import mujoco
-
-    mujoco.set_mju_user_warning(_mujoco_warning)
+    mujoco_warnings_as_python()
     spec = gym.spec(base)
     try:
         creator = load_env_creator(str(spec.entry_point))
