@@ -17,11 +17,13 @@ from didi_cli.envs import (
     LOCOMOTION_IDS,
     locomotion_name,
     make,
+    push_shape,
     register_envs,
     registered_ids,
     simulable,
     starts_at,
 )
+from didi_cli.envs.kitchen import is_kitchen, kitchen_available
 from didi_cli.envs.locomotion import mujoco_available
 from didi_cli.errors import UsageError
 
@@ -29,10 +31,12 @@ DATASETS = Path(__file__).resolve().parents[2] / "datasets.toml"
 
 
 def _needs_mujoco(env_id: str) -> Any:
-    skip = locomotion_name(env_id) is not None and not mujoco_available()
-    return pytest.param(
-        env_id, marks=pytest.mark.skipif(skip, reason="the mujoco extra is not installed")
-    )
+    if is_kitchen(env_id):
+        skip, reason = not kitchen_available(), "the kitchen extra is not installed"
+    else:
+        skip = locomotion_name(env_id) is not None and not mujoco_available()
+        reason = "the mujoco extra is not installed"
+    return pytest.param(env_id, marks=pytest.mark.skipif(skip, reason=reason))
 
 
 ALL_IDS = [_needs_mujoco(env_id) for env_id in registered_ids()]
@@ -64,7 +68,10 @@ def test_every_dataset_env_is_one_didi_makes() -> None:
     for env_id in envs:
         didi_id = env_id if env_id.startswith("didi/") else f"didi/{env_id}"
         assert didi_id in registered_ids(), env_id
-        assert simulable(env_id) == (locomotion_name(env_id) is None or mujoco_available())
+        if is_kitchen(env_id):
+            assert simulable(env_id) == kitchen_available()
+        else:
+            assert simulable(env_id) == (locomotion_name(env_id) is None or mujoco_available())
 
 
 @pytest.mark.parametrize("env_id", ALL_IDS)
@@ -73,7 +80,7 @@ def test_check_env_passes(env_id: str) -> None:
     env = _quietly(gym.make, env_id)
     _quietly(check_env, env)
     env.close()
-    if locomotion_name(env_id) is None:  # and rendering from the start (cheap for Push)
+    if push_shape(env_id) is not None:  # and rendering from the start (cheap for Push)
         env = _quietly(gym.make, env_id, render_mode="rgb_array")
         _quietly(check_env, env)
         env.close()

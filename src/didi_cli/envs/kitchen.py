@@ -15,7 +15,8 @@ check: the task's joints within 0.3 of their goal). Observation noise is off by 
 could not start exactly where a dataset state says.
 
 ``reset(options={"state": obs})`` puts the arm and every object where ``obs`` says, as
-didi's other envs do.
+didi's other envs do; a reset without a state starts from FrankaKitchen-v1's one start
+with the arm's joints jittered by up to ``RESET_NOISE`` rad, drawn from the seed.
 """
 
 from __future__ import annotations
@@ -71,6 +72,10 @@ _TASK_QPOS: dict[str, tuple[list[int], list[float]]] = {
     "kettle": ([23, 24, 25, 26, 27, 28, 29], [-0.23, 0.75, 1.62, 0.99, 0.0, 0.0, -0.06]),
 }
 COMPLETION_DISTANCE = 0.3
+# FrankaKitchen-v1 always starts from one state; a seeded jitter of the arm's joints makes
+# the seeds of a closed-loop evaluation different episodes, as Gymnasium's MuJoCo envs'
+# reset noise does
+RESET_NOISE = 0.01
 
 
 def kitchen_available() -> bool:
@@ -137,6 +142,7 @@ def first_completions(obs: npt.ArrayLike) -> npt.NDArray[np.int64]:
 def make_kitchen_env(
     tasks: list[str] | None = None,
     noise: bool = False,
+    reset_noise: float = RESET_NOISE,
     render_mode: str | None = None,
     width: int = 192,
     height: int = 192,
@@ -144,7 +150,8 @@ def make_kitchen_env(
     """Entry point of ``didi/FrankaKitchen-v1``: Gymnasium Robotics' KitchenEnv built bare
     (``gym.make`` adds its checker and time limit around the result), flattened and made
     state-resettable. ``tasks``: those an episode is to complete (default all seven);
-    ``noise``: keep Gymnasium Robotics' observation noise."""
+    ``noise``: keep Gymnasium Robotics' observation noise; ``reset_noise``: the uniform
+    jitter (rad) of the arm's seven joints at a reset without a state."""
     os.environ.setdefault("MUJOCO_GL", "egl")  # headless, before mujoco's renderer loads
     if not kitchen_available():
         raise UsageError(
@@ -175,7 +182,7 @@ def make_kitchen_env(
             f"Gymnasium Robotics' Kitchen does not work with mujoco {mujoco.__version__} ({e!r})",
             hint=f"use mujoco>=3.10,<3.12: {KITCHEN_INSTALL_HINT.split(': ')[1]}",
         ) from e
-    return KitchenStateReset(env)
+    return KitchenStateReset(env, reset_noise)
 
 
 class KitchenStateReset(gym.Env[npt.NDArray[np.float64], npt.NDArray[np.float64]]):
@@ -186,8 +193,9 @@ class KitchenStateReset(gym.Env[npt.NDArray[np.float64], npt.NDArray[np.float64]
     Declares only the offscreen render modes: didi renders headless.
     """
 
-    def __init__(self, env: Any) -> None:
+    def __init__(self, env: Any, reset_noise: float = 0.0) -> None:
         self.kitchen = env
+        self.reset_noise = float(reset_noise)
         self.action_space = env.action_space
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, (OBS_DIM,), np.float64)
         modes = [m for m in env.metadata.get("render_modes", []) if m != "human"]
@@ -206,9 +214,13 @@ class KitchenStateReset(gym.Env[npt.NDArray[np.float64], npt.NDArray[np.float64]
                 hint='its only reset option is "state"',
             )
         obs, info = self.kitchen.reset(seed=seed)
-        if state is None:
+        if state is None and not self.reset_noise:
             return np.asarray(obs["observation"], dtype=np.float64), info
-        flat = np.asarray(state, dtype=np.float64)
+        if state is None:  # the arm's joints jittered around the fixed start, by the seed
+            flat = np.asarray(obs["observation"], dtype=np.float64).copy()
+            flat[:7] += self.np_random.uniform(-self.reset_noise, self.reset_noise, 7)
+        else:
+            flat = np.asarray(state, dtype=np.float64)
         if flat.shape != (OBS_DIM,):
             raise UsageError(
                 f"state has shape {flat.shape}; {KITCHEN_ID} observations are ({OBS_DIM},)",
