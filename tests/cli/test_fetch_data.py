@@ -483,11 +483,12 @@ def test_minari_arrow_from_the_minari_root_with_its_env(
 
 def test_minari_env_didi_cannot_build_is_left_out(didi: Didi, store: Path, tmp_path: Path) -> None:
     pytest.importorskip("pyarrow")
-    root = write_minari_arrow(tmp_path / "m", episode_arrays([3, 3]), env_id="AdroitHandDoor-v1")
+    # an id nothing installed registers (Gymnasium Robotics registers Adroit ids on import)
+    root = write_minari_arrow(tmp_path / "m", episode_arrays([3, 3]), env_id="PandaReach-v3")
     result = didi("fetch-data", "door", "--from", str(root), "--json")
     assert result.code == 0, result.stderr
     assert Store(store).resolve("dataset/door").manifest.info["env"] is None
-    assert "the source names AdroitHandDoor-v1, but didi cannot build it" in _said(result)
+    assert "the source names PandaReach-v3, but didi cannot build it" in _said(result)
 
 
 @pytest.mark.parametrize("fmt", ["d4rl", "minari", "zarr", "lerobot"])

@@ -97,8 +97,12 @@ def fetch(
     if fmt is not None and fmt not in FORMATS:
         raise UsageError(f"unknown format '{fmt}'", hint=f"use one of: {', '.join(FORMATS)}")
     if download_copy and (
-        entry is None or entry.url is None or entry.hub_id is not None or from_path is not None
-    ):  # a Hub dataset is always downloaded (its commit is its checksum)
+        entry is None
+        or entry.url is None
+        or entry.hub_id is not None
+        or entry.minari_id is not None
+        or from_path is not None
+    ):  # Hub: always downloaded (its commit is its checksum); Minari: from the Minari root
         raise UsageError(
             f"--download fetches a listed dataset from its url; '{name}' has none to use here",
             hint="leave --download out (or --from out)",
@@ -106,6 +110,8 @@ def fetch(
     hub = entry.hub_id if entry is not None and from_path is None else None  # to download
     if entry is None and from_path is None:
         from_path, hub = _unlisted(name, fmt)
+    if entry is not None and entry.minari_id is not None and from_path is None:
+        from_path = _minari_copy(entry.minari_id)
     if entry is not None and entry.format == "generated" and from_path is None:
         return _generate(store, entry, seed, config_file, sets, force, log, episode_progress)
     if seed is not None and (entry is None or entry.format != "generated"):
@@ -156,6 +162,10 @@ def fetch(
         parent = Parent(ref=entry.url, sha256=got.sha256, role="source")
         imported = import_path(got.path, conf.format, member=conf.member)
     env_id = conf.env or _source_env(imported, hub or name)
+    if env_id is not None:
+        from didi_cli.data.kitchen import kitchen_layout
+
+        imported = kitchen_layout(imported, env_id)  # D4RL's kitchen files lack velocities
     for key, note in imported.notes.items():
         if key not in _QUIET_NOTES:  # what the import changed or assumed is said out loud
             log(f"note: {key.replace('_', ' ')}: {note}")
@@ -184,20 +194,26 @@ def fetch(
 
 def _unlisted(name: str, fmt: str | None) -> tuple[Path | None, str | None]:
     """(a local Minari copy, a Hub id) for a name the registry does not hold."""
-    if "/" in name and (minari_root() / name).is_dir():
-        return minari_root() / name, None
-    if "/" in name and (fmt == "minari" or name.count("/") > 1):
-        raise DataError(
-            f"Minari dataset '{name}' is not in {minari_root()}",
-            hint=f"run `minari download {name}` (or set MINARI_DATASETS_PATH to where it is), "
-            "then this command again",
-        )
+    if "/" in name and ((minari_root() / name).is_dir() or fmt == "minari" or name.count("/") > 1):
+        return _minari_copy(name), None
     if _HUB_ID.fullmatch(name) and fmt in (None, "lerobot"):
         return None, name
     raise UsageError(
         f"unknown dataset '{name}'",
         hint="see `didi fetch-data --list`, or import a local copy with --from PATH",
     )
+
+
+def _minari_copy(minari_id: str) -> Path:
+    """Where ``minari download`` put dataset ``minari_id``."""
+    path = minari_root() / minari_id
+    if not path.is_dir():
+        raise DataError(
+            f"Minari dataset '{minari_id}' is not in {minari_root()}",
+            hint=f"run `minari download {minari_id}` (or set MINARI_DATASETS_PATH to where it "
+            "is), then this command again",
+        )
+    return path
 
 
 def _import_hub(repo_id: str, conf: ImportConfig, log: Log) -> tuple[Parent, Imported]:
@@ -238,6 +254,10 @@ def _source_env(imported: Imported, name: str) -> str | None:
     candidate = imported.env or HUB_ENVS.get(name)
     if candidate is None:
         return None
+    from didi_cli.envs.kitchen import KITCHEN_ID, is_kitchen
+
+    if is_kitchen(candidate):  # Gymnasium Robotics' FrankaKitchen-v1, flat as didi runs it
+        candidate = KITCHEN_ID
     misfit = _env_misfit(candidate, imported.episodes)
     if misfit is None:
         imported.notes["env"] = f"{candidate} (named by the source)"

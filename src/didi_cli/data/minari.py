@@ -10,6 +10,13 @@ A dataset directory (``<minari root>/<namespace>/<name>-vN``) holds ``data/metad
 
 Episodes keep the source's order of episode ids; observations drop the final one (didi
 stores one observation per action).
+
+Dictionary observations are read in Gymnasium Robotics' goal layout (``observation``,
+``achieved_goal``, ``desired_goal``, as Minari's D4RL/kitchen datasets hold them: an HDF5
+group or an Arrow struct, each goal a dict again): didi keeps ``observation`` and drops
+the goals, and says so. ``achieved_goal`` is a part of the state; ``desired_goal`` is
+dropped only where it is one goal throughout the dataset (Kitchen's fixed tasks), since a
+policy that does not see a goal that changes could not reach it.
 """
 
 from __future__ import annotations
@@ -29,6 +36,7 @@ from didi_cli.errors import DataError, first_line
 
 _ARROW_FORMATS = {"arrow": "ipc", "parquet": "parquet"}  # metadata's name -> pyarrow's
 _STEP_KEYS = ("observations", "actions", "rewards", "terminations", "truncations")
+_GOAL_KEYS = ("achieved_goal", "desired_goal")  # beside "observation" in a goal env
 
 
 def minari_root() -> Path:
@@ -144,6 +152,7 @@ def _import_arrow(data: Path, backend: str) -> Imported:
         raise DataError(f"{data} holds no episode directories", hint="is this a Minari dataset?")
     notes: dict[str, Any] = {"minari_backend": backend}
     observations, actions, rewards, terminated = [], [], [], []
+    goals: list[np.ndarray] = []
     for index in sorted(episodes):
         where = f"{data}: episode {index}"
         try:
@@ -162,20 +171,23 @@ def _import_arrow(data: Path, backend: str) -> Imported:
             raise DataError(
                 f"{where} lacks {', '.join(missing)}", hint="the Minari dataset is incomplete"
             )
-        if pa.types.is_struct(table.schema.field("observations").type):
-            raise DataError(
-                f"{where} has dictionary observations",
-                hint="didi needs flat array observations; flatten them first",
-            )
         rows = table.num_rows
         if rows < 2:
             raise DataError(f"{where} is empty", hint="remove empty episodes from the source")
         steps = rows - 1  # the last row holds the final observation; the rest is padding
-        col = {k: column_rows(table.column(k), k, where) for k in _STEP_KEYS}
-        observations.append(flat_rows(col["observations"][:steps], "observations", notes))
+        # observations, which may be a struct, are read below
+        col = {k: column_rows(table.column(k), k, where) for k in _STEP_KEYS[1:]}
+        if pa.types.is_struct(table.schema.field("observations").type):
+            parts = _arrow_parts(table.column("observations"), where)
+            obs, goal = _goal_env_observation(parts, where)
+            goals.append(goal)
+        else:
+            obs = column_rows(table.column("observations"), "observations", where)
+        observations.append(flat_rows(obs[:steps], "observations", notes))
         actions.append(flat_rows(col["actions"][:steps], "actions", notes))
         rewards.append(col["rewards"][:steps].astype(np.float32).reshape(-1))
         terminated.append(bool(col["terminations"][steps - 1].any()))
+    _drop_goals(goals, str(data), notes)
     episodes_ = from_episode_list(observations, actions, rewards, terminated, source=str(data))
     return Imported(episodes=episodes_, has_rewards=True, notes=notes, format="minari")
 
@@ -183,6 +195,7 @@ def _import_arrow(data: Path, backend: str) -> Imported:
 def _import_hdf5(file: Path) -> Imported:
     observations, actions, rewards, terminated = [], [], [], []
     notes: dict[str, Any] = {"minari_file": str(file)}
+    goals: list[np.ndarray] = []
     with open_h5(file) as f:
         numbered = {}
         for k in f:
@@ -206,13 +219,12 @@ def _import_hdf5(file: Path) -> Imported:
                     raise DataError(
                         f"{file}: {key} lacks '{needed}'", hint="the Minari file is incomplete"
                     )
-            if not hasattr(group["observations"], "shape"):
-                raise DataError(
-                    f"{file}: {key} has dictionary observations",
-                    hint="didi needs flat array observations; flatten them first",
-                )
             where = f"{file}: {key}"
-            obs = read_h5_array(group, "observations", source=where)
+            if hasattr(group["observations"], "shape"):
+                obs = read_h5_array(group, "observations", source=where)
+            else:  # a group: dictionary observations
+                obs, goal = _goal_env_observation(_h5_parts(group["observations"], where), where)
+                goals.append(goal)
             act = read_h5_array(group, "actions", source=where)
             obs, act = flat_rows(obs, "observations", notes), flat_rows(act, "actions", notes)
             steps = act.shape[0]
@@ -239,5 +251,71 @@ def _import_hdf5(file: Path) -> Imported:
             actions.append(act)
             rewards.append(rew)
             terminated.append(bool(done[-1]))
+    _drop_goals(goals, str(file), notes)
     episodes = from_episode_list(observations, actions, rewards, terminated, source=str(file))
     return Imported(episodes=episodes, has_rewards=True, notes=notes, format="minari")
+
+
+# ---- dictionary observations ------------------------------------------------------------
+def _h5_parts(group: Any, where: str) -> dict[str, np.ndarray]:
+    """Every dataset under an HDF5 group, by its path in it ("desired_goal/kettle")."""
+    names: list[str] = []
+    group.visititems(lambda name, item: names.append(name) if hasattr(item, "shape") else None)
+    return {name: read_h5_array(group, name, source=where) for name in names}
+
+
+def _arrow_parts(column: Any, where: str) -> dict[str, np.ndarray]:
+    """Every leaf of an Arrow struct column as (N, D) rows, by its path ("desired_goal/kettle")."""
+    import pyarrow as pa
+
+    parts: dict[str, np.ndarray] = {}
+
+    def walk(array: Any, path: str) -> None:
+        if not pa.types.is_struct(array.type):
+            parts[path] = column_rows(array, f"observations/{path}", where)
+            return
+        for i in range(array.type.num_fields):
+            name = array.type.field(i).name
+            walk(array.field(i), f"{path}/{name}" if path else name)
+
+    walk(column.combine_chunks() if isinstance(column, pa.ChunkedArray) else column, "")
+    return parts
+
+
+def _goal_env_observation(
+    parts: dict[str, np.ndarray], where: str
+) -> tuple[np.ndarray, np.ndarray]:
+    """(observation rows, the distinct desired-goal rows) of one episode's dictionary
+    observations, given as their parts by path."""
+    top = sorted({path.split("/", 1)[0] for path in parts})
+    if "observation" not in parts or set(top) - {"observation", *_GOAL_KEYS}:
+        raise DataError(
+            f"{where} has dictionary observations ({', '.join(top)})",
+            hint="didi reads flat observations, or a goal env's observation, achieved_goal "
+            "and desired_goal: flatten them first",
+        )
+    observation = parts["observation"]
+    goal_paths = sorted(p for p in parts if p.split("/", 1)[0] == "desired_goal")
+    goal = np.concatenate(
+        [np.asarray(parts[p]).reshape(len(observation), -1) for p in goal_paths]
+        or [np.zeros((len(observation), 0))],
+        axis=1,
+    )
+    return observation, np.unique(goal, axis=0)
+
+
+def _drop_goals(goals: list[np.ndarray], source: str, notes: dict[str, Any]) -> None:
+    """Notes the goals left out, after checking that the desired goal is one throughout."""
+    if not goals:
+        return
+    distinct = np.unique(np.concatenate(goals), axis=0)
+    if len(distinct) > 1:
+        raise DataError(
+            f"{source}: desired_goal takes {len(distinct)} values; didi keeps only "
+            "'observation', which would lose the goal",
+            hint="flatten each step's observation and desired_goal into one array first",
+        )
+    notes["goal_observations"] = (
+        "kept 'observation'; dropped achieved_goal (a part of the state) and desired_goal "
+        "(one goal throughout the dataset)"
+    )

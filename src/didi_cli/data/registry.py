@@ -14,6 +14,7 @@ from didi_cli.store import valid_name
 
 Format = Literal["zarr", "d4rl", "minari", "lerobot", "generated"]
 HUB_SCHEME = "hf://datasets/"  # a url of this scheme names a Hugging Face Hub dataset
+MINARI_SCHEME = "minari://"  # names a Minari dataset, found in the Minari root
 
 
 class DatasetEntry(BaseModel):
@@ -39,6 +40,8 @@ class DatasetEntry(BaseModel):
             raise ValueError("a downloaded dataset needs 'url'")
         if self.format == "lerobot" and not str(self.url).startswith(HUB_SCHEME):
             raise ValueError(f"a lerobot dataset's url is {HUB_SCHEME}OWNER/NAME")
+        if str(self.url).startswith(MINARI_SCHEME) and self.format != "minari":
+            raise ValueError(f"a {MINARI_SCHEME} url names a dataset of format minari")
         return self
 
     @property
@@ -51,6 +54,13 @@ class DatasetEntry(BaseModel):
         if self.url is None or not self.url.startswith(HUB_SCHEME):
             return None
         return self.url.removeprefix(HUB_SCHEME).strip("/")
+
+    @property
+    def minari_id(self) -> str | None:
+        """The Minari id (D4RL/kitchen/complete-v2), for a url of the minari:// scheme."""
+        if self.url is None or not self.url.startswith(MINARI_SCHEME):
+            return None
+        return self.url.removeprefix(MINARI_SCHEME).strip("/")
 
     @property
     def filename(self) -> str:
