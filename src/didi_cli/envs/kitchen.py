@@ -182,6 +182,11 @@ def make_kitchen_env(
             f"Gymnasium Robotics' Kitchen does not work with mujoco {mujoco.__version__} ({e!r})",
             hint=f"use mujoco>=3.10,<3.12: {KITCHEN_INSTALL_HINT.split(': ')[1]}",
         ) from e
+    if render_mode is not None:
+        # Mesa's software renderer (headless, no GPU) takes 10x as long per frame with
+        # shadows and reflections: 0.71 s against 0.07 s for a 192-px frame here
+        env.model.light_castshadow[:] = 0
+        env.model.mat_reflectance[:] = 0.0
     return KitchenStateReset(env, reset_noise)
 
 

@@ -1,10 +1,15 @@
-"""Closed-loop scores of Push episodes, as LeRobot and Diffusion Policy report Push-T.
+"""Closed-loop scores: Push episodes as LeRobot and Diffusion Policy report Push-T, and
+Kitchen episodes by the tasks they complete.
 
 An episode's score is the maximum over its steps of the env's reward
 clip(coverage / 0.95, 0, 1); it succeeds when the coverage reaches 0.95 (the env ends it
 there). Beside them: how often an episode stalls (ends unsolved with the agent all but
 still over its last steps), and whether skills that plan apart also act apart (the
 held-out discriminability of windows of the executed episodes).
+
+A Kitchen episode completes a task when the env's own check (the task's joints within 0.3
+of their goal) turns true during it; a skill's main task is the one its episodes complete
+most often.
 """
 
 from __future__ import annotations
@@ -106,6 +111,57 @@ def push_scores(
         "success_low": round(low, 6),
         "success_high": round(high, 6),
         "stalled_share": round(float(np.concatenate(still).mean()), 6),
+    }
+    if len(results) > 1:
+        feats, skill, start = executed_windows(results, std, stride)
+        if len(np.unique(skill)) == len(results):
+            accuracy = M.heldout_accuracy(feats, skill, start)
+            if np.isfinite(accuracy):
+                metrics["executed_discriminability"] = round(accuracy, 6)
+    return metrics, per_skill
+
+
+KITCHEN_NOTE = (
+    "closed loop: {episodes} episodes per skill of at most {steps} steps from {starts};"
+    " completed: share of a skill's episodes in which each task became done by the env's"
+    " own check; main_task: the task its episodes complete most often;"
+    " kitchen_main_tasks: distinct tasks that are the main task of some skill whose"
+    " episodes complete it at least half the time; executed_discriminability as for Push"
+)
+
+
+def kitchen_scores(
+    results: list[Rollouts], std: npt.NDArray[np.floating], stride: int = 4
+) -> tuple[dict[str, float], list[dict[str, object]]]:
+    """(overall metrics, one entry per skill) of Kitchen episodes, one ``Rollouts`` per
+    skill: which of the seven tasks each skill's episodes complete."""
+    from didi_cli.envs.kitchen import TASKS, first_completions
+
+    per_skill: list[dict[str, object]] = []
+    main: set[int] = set()
+    done_any = np.zeros(len(TASKS), dtype=bool)
+    counts = []
+    for r in results:
+        done = np.stack([
+            first_completions(r.observations[i, : length + 1]) >= 0
+            for i, length in enumerate(r.lengths.tolist())
+        ])  # fmt: skip
+        share = done.mean(axis=0)
+        best = int(share.argmax())
+        done_any |= done.any(axis=0)
+        counts.append(done.sum(axis=1))
+        if share[best] >= 0.5:
+            main.add(best)
+        per_skill.append({
+            "main_task": TASKS[best] if share[best] > 0 else "none",
+            "main_task_share": round(float(share[best]), 4),
+            "tasks_per_episode": round(float(done.sum(axis=1).mean()), 4),
+            "completed": {t: round(float(v), 4) for t, v in zip(TASKS, share, strict=True) if v},
+        })  # fmt: skip
+    metrics = {
+        "kitchen_main_tasks": float(len(main)),
+        "kitchen_tasks_done": float(done_any.sum()),
+        "tasks_per_episode": round(float(np.concatenate(counts).mean()), 6),
     }
     if len(results) > 1:
         feats, skill, start = executed_windows(results, std, stride)

@@ -14,6 +14,7 @@ from didi_cli.config import Config
 from didi_cli.data.episodes import EvalLabels, h5_writer, read_eval_labels
 from didi_cli.data.view import DatasetView, trained_on
 from didi_cli.data.windows import Segments, make_segments
+from didi_cli.envs.kitchen import KITCHEN_INSTALL_HINT, is_kitchen
 from didi_cli.envs.locomotion import (
     INSTALL_HINT,
     TORSO_PATH,
@@ -24,7 +25,15 @@ from didi_cli.envs.locomotion import (
 )
 from didi_cli.errors import UsageError
 from didi_cli.eval import metrics as M
-from didi_cli.eval.closed_loop import NOTE, STALL_PIXELS, STALL_STEPS, WINDOW, push_scores
+from didi_cli.eval.closed_loop import (
+    KITCHEN_NOTE,
+    NOTE,
+    STALL_PIXELS,
+    STALL_STEPS,
+    WINDOW,
+    kitchen_scores,
+    push_scores,
+)
 from didi_cli.eval.rollout import ReplanEvery, Rollouts, VectorMode, can_simulate, rollout
 from didi_cli.skills import open_behaviour
 from didi_cli.store import Artifact, Store
@@ -210,6 +219,10 @@ def evaluate(
         scores.notes["rollouts"] = "skipped for a planner; --set planner_episodes=N runs them"
     elif "rollouts" in want and episodes > 0 and locomotion_name(view.env_id) is not None:
         scores.notes["rollouts"] = f"skipped: {view.env_id} needs the mujoco extra ({INSTALL_HINT})"
+    elif "rollouts" in want and episodes > 0 and is_kitchen(view.env_id):
+        scores.notes["rollouts"] = (
+            f"skipped: {view.env_id} needs gymnasium-robotics ({KITCHEN_INSTALL_HINT})"
+        )
     return Evaluation(
         scores.metrics,
         scores.per_skill,
@@ -387,7 +400,24 @@ def rollout_scores(
         if labels is not None:
             part.add(Part(per_skill=_behaviour_of_rollouts(view, labels, results)))
         return part
-    metrics, per_skill = push_scores(results, view.episodes.observations.std(axis=0))
+    std = view.episodes.observations.std(axis=0)
+    n = len(results[0].lengths)
+    shape = {
+        "episodes": n,
+        "steps": results[0].rewards.shape[1],
+        "starts": f"the env's reset, seeds {config.seed}..{config.seed + n - 1}"
+        if config.rollout_starts == "reset"
+        else "the evaluation's start states",
+    }
+    if is_kitchen(view.env_id):
+        metrics, kitchen = kitchen_scores(results, std)
+        part = Part(metrics, [dict(p) for p in kitchen])
+        part.metrics["return_mean"] = round(float(np.mean([r.returns.mean() for r in results])), 6)
+        part.notes["closed_loop"] = KITCHEN_NOTE.format(**shape)
+        if labels is not None:
+            part.add(_subtask_of_rollouts(view, labels, results, config))
+        return part
+    metrics, per_skill = push_scores(results, std)
     for entry, r in zip(per_skill, results, strict=True):
         entry["return"] = round(float(r.returns.mean()), 4)
         entry["final_coverage"] = round(
@@ -400,12 +430,8 @@ def rollout_scores(
         )
     part.metrics["return_mean"] = round(float(np.mean([r.returns.mean() for r in results])), 6)
     part.notes["closed_loop"] = NOTE.format(
-        episodes=len(results[0].lengths),
-        steps=results[0].rewards.shape[1],
-        starts=f"the env's reset, seeds {config.seed}..{config.seed + len(results[0].lengths) - 1}"
-        if config.rollout_starts == "reset" else "the evaluation's start states",
-        pixels=STALL_PIXELS, stall=STALL_STEPS, window=WINDOW,
-    )  # fmt: skip
+        **shape, pixels=STALL_PIXELS, stall=STALL_STEPS, window=WINDOW
+    )
     cov = [float(f["coverage"]) for r in results for f in r.final_info if "coverage" in f]
     if cov:
         part.metrics["final_coverage_mean"] = round(float(np.mean(cov)), 6)
@@ -437,6 +463,40 @@ def _strategy_of_rollouts(view: DatasetView, labels: EvalLabels, results: list[R
         if purity >= 0.5:
             covered.add(best)
     part.metrics["rollout_mode_coverage"] = round(len(covered) / len(centroids), 6)
+    return part
+
+
+def _subtask_of_rollouts(
+    view: DatasetView, labels: EvalLabels, results: list[Rollouts], config: EvalConfig
+) -> Part:
+    """Evaluation only: the labelled mode each skill's closed-loop behaviour follows, where
+    a mode changes within an episode (Kitchen's subtask under way): every ``WINDOW``-step
+    window of its episodes judged by a 5-NN on real windows labelled with the mode at their
+    start, the majority over its windows."""
+    ep = view.episodes
+    std = ep.observations.std(axis=0)
+    seg = make_segments(ep, WINDOW)
+    idx = np.random.default_rng(config.seed).permutation(len(seg.starts))[:20000]
+    real = seg.gather(idx)[..., : ep.obs_dim]
+    real_feats = M.displacement_features(real, std, config.stride)
+    part = Part()
+    for r in results:
+        windows = [
+            r.observations[i, t : t + WINDOW]
+            for i, length in enumerate(r.lengths.tolist())
+            for t in range(0, int(length) - WINDOW + 1, WINDOW)
+        ]
+        if not windows:
+            part.per_skill.append({"rollout_mode": "none", "rollout_mode_purity": 0.0})
+            continue
+        feats = M.displacement_features(np.stack(windows), std, config.stride)
+        predicted = M.knn_predict(real_feats, labels.mode[seg.starts[idx]], feats)
+        counts = np.bincount(predicted, minlength=len(labels.names) or 1)
+        best = int(counts.argmax())
+        part.per_skill.append({
+            "rollout_mode": labels.names[best] if labels.names else best,
+            "rollout_mode_purity": round(float(counts[best] / len(predicted)), 4),
+        })  # fmt: skip
     return part
 
 

@@ -30,9 +30,13 @@ def skills_figure(
     block path (thick) on the 512x512 workspace, the first start pose in green and where
     it ended in grey; other domains: the first two state dimensions."""
     from didi_cli.envs import locomotion_name
+    from didi_cli.envs.kitchen import is_kitchen, kitchen_available
 
     if rollouts and env_id is not None and locomotion_name(env_id) is not None:
         return locomotion_figure(path, env_id, rollouts, labels=labels, title=title)
+    if rollouts and is_kitchen(env_id) and kitchen_available():
+        assert env_id is not None
+        return kitchen_figure(path, env_id, rollouts, labels=labels, title=title)
     import matplotlib
 
     matplotlib.use("Agg")
@@ -119,6 +123,45 @@ def locomotion_figure(
     axes[-1].set_xlabel("step", fontsize=8)
     axes[0].legend(fontsize=7, loc="best")
     return _save(fig, path, title, dpi=90)
+
+
+def kitchen_figure(
+    path: Path,
+    env_id: str,
+    rollouts: list[Any],
+    *,
+    labels: list[str] | None = None,
+    title: str = "",
+    frames: int = 6,
+) -> Path:
+    """A strip per skill: rendered frames of its first closed-loop episode at evenly
+    spaced steps, each titled with its step and the tasks done by then."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from didi_cli.envs.kitchen import TASKS, completions
+    from didi_cli.report.video import replay_frames
+
+    k = len(rollouts)
+    fig, axes = plt.subplots(
+        k, frames, figsize=(1.9 * frames, 2.1 * k), squeeze=False, layout="constrained"
+    )
+    for i, r in enumerate(rollouts):
+        states = r.observations[0, : int(r.lengths[0]) + 1]
+        steps = np.linspace(0, len(states) - 1, frames).round().astype(int)
+        images = replay_frames(env_id, states[steps], size=160) or []
+        done = np.maximum.accumulate(completions(states), axis=0)
+        for ax, t, image in zip(axes[i], steps.tolist(), images, strict=False):
+            ax.imshow(image)
+            ax.set_xticks([])
+            ax.set_yticks([])
+            tasks = ", ".join(TASKS[j] for j in np.flatnonzero(done[t])) or "-"
+            ax.set_title(f"step {t}: {tasks}", fontsize=6)
+        colour = plt.get_cmap("tab10")(i % 10)
+        axes[i][0].set_ylabel(labels[i] if labels else f"skill {i}", fontsize=8, color=colour)
+    return _save(fig, path, title or "each skill's first closed-loop episode", dpi=90)
 
 
 def skills_grid(

@@ -96,9 +96,10 @@ def skill_colour(skill: int) -> tuple[int, int, int]:
 
 def _replayable(env_id: str) -> bool:
     from didi_cli.envs import locomotion_name, push_shape, simulable
+    from didi_cli.envs.kitchen import is_kitchen
 
-    walker = locomotion_name(env_id) is not None
-    return simulable(env_id) and (push_shape(env_id) is not None or walker)
+    known = push_shape(env_id) is not None or locomotion_name(env_id) is not None
+    return simulable(env_id) and (known or is_kitchen(env_id))
 
 
 def _open(env_id: str, size: int) -> Any:
@@ -134,7 +135,7 @@ def replay_frames(
     env_id: str, observations: npt.NDArray[np.floating], *, every: int = 1, size: int = 192
 ) -> list[Frame] | None:
     """Plain frames of a recorded episode (T+1, obs_dim), every ``every``-th state, by
-    setting the env to each state (Push, MuJoCo locomotion); None for other envs."""
+    setting the env to each state (Push, MuJoCo locomotion, Kitchen); None for other envs."""
     if not _replayable(env_id):
         return None
     env = _open(env_id, size)
