@@ -1,4 +1,5 @@
-"""Reproduces results/diversity.md: every method on the four Push datasets, three seeds.
+"""Reproduces results/diversity.md: every method on the four Push datasets and Kitchen,
+three seeds.
 
 Runs the ``didi`` commands themselves (each one is written down with the results):
 
@@ -10,8 +11,11 @@ Runs the ``didi`` commands themselves (each one is written down with the results
     train-skills --prior prior/D --set method=diffuser --set guide=skills/D-didi-sS
     evaluate <every skills artifact of D>               -> comparison/D
 
-then writes the table (mean ± std over seeds), the machine and the time it took, and
-copies each comparison's figures next to it. The priors are trained once per dataset;
+then writes a section per dataset run (its table, mean ± std over seeds; the commit, the
+machine and the time it took; its commands) into results/diversity.md, keeping the
+sections of datasets it did not run, and copies each comparison's figures next to it.
+K is the number of scripted strategies (4 for Push, the 7 subtasks for Kitchen) unless
+--skills says otherwise. The priors are trained once per dataset;
 the seeds are those of the skill stage. Finished artifacts are kept, so a rerun after an
 interruption skips them and resumes the run that was cut.
 
@@ -38,7 +42,8 @@ from runner import ROOT, Job, Runner, commit, gpu
 from didi_cli.eval.evaluate import EvalConfig
 from didi_cli.eval.metrics import SKILL_FEATURE_SPACE
 
-DATASETS = ("push-t-mix", "push-f-mix", "push-7-mix", "pusht-human")
+DATASETS = ("push-t-mix", "push-f-mix", "push-7-mix", "pusht-human", "kitchen-mix")
+SKILLS = {"kitchen-mix": 7}  # K per dataset: its strategies (Push: 4)
 PUSHT_HUMAN = ROOT.parent / "shared" / "datasets" / "pusht_cchi_v7_replay.zarr"
 METHODS = ("didi", "kmeans-di", "vae-di", "vae-di-fixed", "diffuser", "single")
 COLUMNS = (
@@ -49,6 +54,13 @@ COLUMNS = (
     ("in_distribution_ratio", "in-distribution ratio"),
     ("mode_coverage", "strategies covered"),
     ("success_rate", "rollout success"),
+)
+# Kitchen's closed loop: tasks, not Push's coverage
+KITCHEN_COLUMNS = (
+    *COLUMNS[:-1],
+    ("kitchen_main_tasks", "main tasks (of 7)"),
+    ("tasks_per_episode", "tasks an episode"),
+    ("executed_discriminability", "executed discriminability"),
 )
 RATIO_LIMIT = 1.5  # a diverse method that left the data behind does not count
 
@@ -77,6 +89,10 @@ def skill_job(dataset: str, method: str, seed: int, steps: int, skills: int, pla
         args += ["--set", f"guide=skills/{dataset}-didi-s{seed}"]
         args += ["--set", f"planner.plans={plans}"]
     return Job("skills", name, tuple(args))
+
+
+def skills_of(dataset: str, asked: int | None) -> int:
+    return asked if asked is not None else SKILLS.get(dataset, 4)
 
 
 def fmt(mean: float | None, std: float | None) -> str:
@@ -118,7 +134,9 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=ROOT / "results")
     parser.add_argument("--datasets", nargs="+", default=list(DATASETS))
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
-    parser.add_argument("--skills", type=int, default=4, help="K (the mixtures have 4 strategies)")
+    parser.add_argument(
+        "--skills", type=int, default=None, help="K (default: the dataset's strategies)"
+    )
     parser.add_argument("--prior-steps", type=int, default=3000)
     parser.add_argument("--skill-steps", type=int, default=1500)
     parser.add_argument("--plans", type=int, default=8, help="the Diffuser planner's batch")
@@ -133,7 +151,7 @@ def main() -> None:
 
     def skills(methods: Sequence[str]) -> list[Job]:
         return [
-            skill_job(d, m, s, args.skill_steps, args.skills, args.plans)
+            skill_job(d, m, s, args.skill_steps, skills_of(d, args.skills), args.plans)
             for d in args.datasets
             for s in args.seeds
             for m in methods
@@ -163,59 +181,83 @@ def write_report(
 ) -> None:
     figures = args.out / "figures"
     figures.mkdir(parents=True, exist_ok=True)
-    lines = [
-        "# Diversity of the skills: DIDI against its baselines",
-        "",
-        f"Command: `python scripts/{Path(__file__).name} {' '.join(sys.argv[1:])}`",
-        "",
-        f"Code: didi at commit {commit()}.",
-        "",
-        f"Machine: {platform.machine()}, {os.cpu_count()} CPU cores, {gpu()}; "
-        f"{args.jobs} commands at a time. Took {total / 60:.0f} min ("
+    report = args.out / "diversity.md"
+    header, sections = read_sections(report) if report.exists() else (HEADER, {})
+    run = (
+        f"Command: `python scripts/{Path(__file__).name} {' '.join(sys.argv[1:])}`, didi at"
+        f" commit {commit()}; {platform.machine()}, {os.cpu_count()} CPU cores, {gpu()};"
+        f" {args.jobs} commands at a time. The run took {total / 60:.0f} min ("
         + ", ".join(f"{k} {v / 60:.1f} min" for k, v in timings.items())
-        + ").",
-        "",
-        f"K = {args.skills} skills, seeds {', '.join(map(str, args.seeds))} (of the skill"
-        f" stage; one prior per dataset, {args.prior_steps} steps), {args.skill_steps} steps"
-        f" per skill run, the Diffuser planner with {args.plans} plans and 20 DDIM steps"
-        " (18 guided)."
-        f" Evaluated from {EvalConfig().samples} initial states of held-out episodes (`didi"
-        " evaluate`'s defaults); features: the displacement of each state from the first,"
-        " every 4th step, in units of the data's standard deviation. diversity: mean"
-        " distance between random pairs of generated segments (Action2Motion); skill"
-        " diversity: between the K skills from one state; discriminability: a linear"
-        " (logistic) classifier trained fresh on generated segments, scored on held-out"
-        " start states, reading"
-        f" {SKILL_FEATURE_SPACE.format(stride=4)}; in-distribution ratio: distance to the"
-        " nearest real segment, over the data's own (<= 1.5 counts as in the data);"
-        " strategies covered (labelled mixtures only, labels read in evaluation only): the"
-        " share of the scripted strategies some skill follows from at least half the start"
-        " states.",
-        "",
-    ]
+        + f"). Seeds {', '.join(map(str, args.seeds))} (of the skill stage; one prior per"
+        f" dataset, {args.prior_steps} steps), {args.skill_steps} steps per skill run, the"
+        f" Diffuser planner with {args.plans} plans."
+    )
     for dataset, result in comparisons.items():
         rows = [Row(str(g["method"]), g["mean"], g["std"]) for g in result["groups"]]
         first = runner.store / ref_path(str(result["evaluations"][0]))
         data_div = json.loads(first.read_text())["metrics"]["data_diversity"]
-        lines += [
-            f"## {dataset}",
+        columns = KITCHEN_COLUMNS if dataset in SKILLS else COLUMNS
+        lines = [
+            f"{verdict(rows)}. The data's own diversity: {data_div:.2f}. K ="
+            f" {skills_of(dataset, args.skills)}.",
             "",
-            f"{verdict(rows)}. The data's own diversity: {data_div:.2f}.",
+            run,
             "",
+            "| method | " + " | ".join(label for _, label in columns) + " |",
+            "|---" * (len(columns) + 1) + "|",
         ]
-        lines.append("| method | " + " | ".join(label for _, label in COLUMNS) + " |")
-        lines.append("|---" * (len(COLUMNS) + 1) + "|")
         for r in rows:
-            cells = [fmt(r.mean.get(k), r.std.get(k)) for k, _ in COLUMNS]
+            cells = [fmt(r.mean.get(k), r.std.get(k)) for k, _ in columns]
             lines.append(f"| {r.method} | " + " | ".join(cells) + " |")
         for png in sorted(Path(str(result["figure"])).parent.glob("*.png")):
             target = figures / f"diversity-{dataset}-{png.name}"
             shutil.copy(png, target)
             lines += ["", f"![{png.stem}](figures/{target.name})"]
-        lines.append("")
-    lines += ["## Commands", "", "```", *runner.commands, "```", ""]
-    (args.out / "diversity.md").write_text("\n".join(lines))
-    print(f"wrote {args.out / 'diversity.md'} in {total / 60:.1f} min")
+        mine = [c for c in runner.commands if f"{dataset}" in c]
+        lines += ["", "Commands:", "", "```", *mine, "```", ""]
+        sections[dataset] = "\n".join(lines)
+    report.write_text(compose(header, sections))
+    print(f"wrote {report} in {total / 60:.1f} min")
+
+
+HEADER = f"""# Diversity of the skills: DIDI against its baselines
+
+Each dataset's section says the command, commit, machine and time that produced it.
+Evaluated from {EvalConfig().samples} initial states of held-out episodes (`didi evaluate`'s
+defaults); features: the displacement of each state from the first, every 4th step, in
+units of the data's standard deviation. diversity: mean distance between random pairs of
+generated segments (Action2Motion); skill diversity: between the K skills from one state;
+discriminability: a linear (logistic) classifier trained fresh on generated segments,
+scored on held-out start states, reading {SKILL_FEATURE_SPACE.format(stride=4)};
+in-distribution ratio: distance to the nearest real segment, over the data's own (<= 1.5
+counts as in the data); strategies covered (labelled mixtures only, labels read in
+evaluation only): the share of the scripted strategies some skill follows from at least
+half the start states. Kitchen's closed loop: main tasks, the distinct tasks that are the
+main task of some skill whose episodes complete it at least half the time (the env's own
+completion check); tasks an episode, the tasks a closed-loop episode completes.
+"""
+
+
+def compose(header: str, sections: dict[str, str]) -> str:
+    """The report: the header, then each section; an older run's list of every command
+    ("## Commands") stays last."""
+    ordered = dict(sections)
+    if "Commands" in ordered:
+        ordered["Commands"] = ordered.pop("Commands")
+    body = [header.rstrip(), ""]
+    for name, text in ordered.items():
+        body += [f"## {name}", "", text.strip(), ""]
+    return "\n".join(body)
+
+
+def read_sections(report: Path) -> tuple[str, dict[str, str]]:
+    """(the text before the first section, each "## NAME" section's text by NAME)."""
+    header, *parts = report.read_text().split("\n## ")
+    sections = {}
+    for part in parts:
+        name, _, text = part.partition("\n")
+        sections[name.strip()] = text
+    return header, sections
 
 
 def ref_path(ref: str) -> Path:
