@@ -360,18 +360,13 @@ def _generate(
     if existing is not None:
         return Fetched(existing, reused=True)
     log(f"generating {entry.name} (seed {config.get('seed')}, {config.get('episodes')} episodes)")
-    episodes, labels = generate(conf, progress)
-    return _publish(
-        store,
-        artifact_name(entry.name),
-        episodes,
-        labels,
-        config,
-        [],
-        # a generator that takes an env (locomotion-mix: --set env=HalfCheetah-v5) made it there
-        {"description": entry.description, "env": getattr(conf, "env", None) or entry.env},
-        log,
-    )
+    episodes, labels, *report = generate(conf, progress)
+    # a generator may say how it went (kitchen-mix: its first-try success per subtask)
+    info = {"description": entry.description, "env": getattr(conf, "env", None) or entry.env}
+    if report:
+        info["generator"] = report[0]
+        log(f"note: {report[0]}")
+    return _publish(store, artifact_name(entry.name), episodes, labels, config, [], info, log)
 
 
 def _reusable(

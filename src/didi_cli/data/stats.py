@@ -76,7 +76,7 @@ def summarize(
         metrics["normalized_score_median"] = round(float(np.median(score)), 4)
     if labels is not None:
         counts = np.bincount(labels.mode, minlength=len(labels.names))
-        metrics["modes"] = float(len(counts))
+        metrics["modes"] = float((counts > 0).sum())  # a name may go unused (kitchen-mix's)
         info["eval_labels"] = {
             "key": "infos/mode",
             "names": list(labels.names),

@@ -348,7 +348,8 @@ def mode_scores(
     """Evaluation only: the scripted strategy each skill's plans follow, judged by a 5-NN
     on real segments labelled with it. ``feats``: the plans' features, skill-major."""
     ep, mode, names = view.episodes, labels.mode, labels.names
-    n_modes = len(names) or int(mode.max()) + 1
+    n_modes = len(names) or int(mode.max()) + 1  # bins, one per name
+    present = len(np.unique(mode))  # the strategies the data holds: coverage counts these
     if config.starts == "initial":
         idx = np.flatnonzero(np.isin(seg.starts, ep.episode_starts))
     else:
@@ -374,9 +375,9 @@ def mode_scores(
     # between them follow from here (a skill may follow different ones from different states)
     distinct = [len(set(per_start[:, j].tolist())) for j in range(per_start.shape[1])]
     part.metrics = {
-        "mode_coverage": round(len(covered) / n_modes, 6),
+        "mode_coverage": round(len(covered) / present, 6),
         "mode_coverage_per_start": round(
-            float(np.mean(distinct)) / min(n_modes, len(per_start)), 6
+            float(np.mean(distinct)) / min(present, len(per_start)), 6
         ),
         "mode_purity": round(float(np.mean([p["mode_purity"] for p in part.per_skill])), 6),
     }
