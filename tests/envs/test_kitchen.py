@@ -105,3 +105,28 @@ def test_unknown_tasks_are_refused() -> None:
 
     with pytest.raises(UsageError, match="unknown Kitchen task"):
         gym.make(KITCHEN_ID, tasks=["dishes"])
+
+
+def test_a_missing_extra_names_the_install(monkeypatch: pytest.MonkeyPatch) -> None:
+    import didi_cli.envs.kitchen as kitchen
+
+    monkeypatch.setattr(kitchen, "kitchen_available", lambda: False)
+    with pytest.raises(UsageError, match="needs gymnasium-robotics") as e:
+        kitchen.make_kitchen_env()
+    assert "didi-cli[kitchen]" in (e.value.hint or "")
+
+
+@needs_kitchen
+def test_a_mujoco_outside_the_pinned_range_is_named(monkeypatch: pytest.MonkeyPatch) -> None:
+    # Gymnasium Robotics 1.4's joint-type assertion, as it fails on mujoco >= 3.12
+    from gymnasium_robotics.envs.franka_kitchen import kitchen_env
+
+    def fails(**kwargs: object) -> None:
+        raise AssertionError
+
+    monkeypatch.setattr(kitchen_env, "KitchenEnv", fails)
+    from didi_cli.envs.kitchen import make_kitchen_env
+
+    with pytest.raises(UsageError, match="does not work with mujoco") as e:
+        make_kitchen_env()
+    assert "mujoco>=3.10,<3.12" in (e.value.hint or "")
