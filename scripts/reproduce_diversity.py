@@ -162,9 +162,9 @@ def main() -> None:
     evaluated = time.time()
 
     def compare(dataset: str) -> dict[str, Any]:
-        return runner.output(
-            "evaluate", *[f"skills/{dataset}-{m}-s{s}" for m in METHODS for s in args.seeds]
-        )
+        # no videos: the report shows figures, and a Kitchen video takes minutes to render
+        runs = [f"skills/{dataset}-{m}-s{s}" for m in METHODS for s in args.seeds]
+        return runner.output("evaluate", *runs, "--set", "video=none")
 
     with ThreadPoolExecutor(args.jobs) as pool:
         comparisons = dict(zip(args.datasets, pool.map(compare, args.datasets), strict=True))
