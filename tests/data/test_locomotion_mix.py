@@ -49,17 +49,20 @@ def test_recorded_rewards_are_the_envs_own() -> None:
 
 
 def test_the_search_finds_the_behaviour_it_was_asked_for() -> None:
-    # a few ARS updates already part a forward runner from a backward one
+    # a few ARS updates already part a forward runner from a backward one; with 4 directions
+    # and 100-step episodes they do at seeds 0-4 by 0.5 m/s or more (with 2 directions and
+    # 50 steps they did at 3 of 5 seeds, and failed at seed 0 on mujoco 3.11)
     velocities = {}
+    search = {"search_iterations": 15, "search_steps": 100, "search_directions": 4}
     for name, spec in (("forward", "max"), ("backward", "speed:-3")):
         config = LocomotionMixConfig(
             behaviours={name: spec},
-            **{**TINY, "episodes": 1, "search_iterations": 15, "search_steps": 50},
+            **{**TINY, "episodes": 1, **search, "search_top": 2},
             action_noise=(0.0, 0.0),
         )
         data, _ = generate_locomotion_mix(config)
         velocities[name] = float(data.observations[:, 8].mean())
-    assert velocities["forward"] > velocities["backward"]
+    assert velocities["forward"] > velocities["backward"] + 0.5
 
 
 def test_speed_terms_and_bad_specs() -> None:

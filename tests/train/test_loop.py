@@ -166,6 +166,7 @@ def test_a_stop_signal_checkpoints_whole_steps_and_resumes_to_the_same_weights(
             progress.listen(previous)
         return objective
 
+    before = signal.getsignal(sig)  # SIG_IGN for SIGINT where a shell started us in the background
     whole = run(tmp_path / ".runs" / "prior-whole", 6)
     cut = tmp_path / ".runs" / "prior-cut"
     with pytest.raises(Interrupted, match="interrupted at step 3 of 6"):
@@ -173,4 +174,4 @@ def test_a_stop_signal_checkpoints_whole_steps_and_resumes_to_the_same_weights(
     assert torch.load(cut / "checkpoint.pt", weights_only=True)["step"] == 3
     resumed = run(cut, 6, resume=True)
     assert torch.equal(resumed.net.weight, whole.net.weight)
-    assert signal.getsignal(sig) in (signal.SIG_DFL, signal.default_int_handler)
+    assert signal.getsignal(sig) == before  # the handler it found is put back
