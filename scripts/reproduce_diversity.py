@@ -44,6 +44,8 @@ from didi_cli.eval.metrics import SKILL_FEATURE_SPACE
 
 DATASETS = ("push-t-mix", "push-f-mix", "push-7-mix", "pusht-human", "kitchen-mix")
 SKILLS = {"kitchen-mix": 7}  # K per dataset: its strategies (Push: 4)
+# a shipped train-skills config per dataset, for every method (Push: the defaults)
+CONFIGS = {"kitchen-mix": "kitchen"}
 PUSHT_HUMAN = ROOT.parent / "shared" / "datasets" / "pusht_cchi_v7_replay.zarr"
 METHODS = ("didi", "kmeans-di", "vae-di", "vae-di-fixed", "diffuser", "single")
 COLUMNS = (
@@ -85,6 +87,8 @@ def skill_job(dataset: str, method: str, seed: int, steps: int, skills: int, pla
     prior = f"prior/{dataset}-vae" if method.startswith("vae-di") else f"prior/{dataset}"
     args = ["train-skills", "--prior", prior, "--name", name, "--seed", str(seed)]
     args += ["--skills", str(skills), "--steps", str(steps), "--set", f"method={method}"]
+    if dataset in CONFIGS:
+        args += ["--config", CONFIGS[dataset]]
     if method == "diffuser":
         args += ["--set", f"guide=skills/{dataset}-didi-s{seed}"]
         args += ["--set", f"planner.plans={plans}"]
