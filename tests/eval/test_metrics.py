@@ -99,3 +99,16 @@ def test_in_distribution_says_which_part_of_a_segment_leaves_the_data() -> None:
     assert scores["in_distribution_ratio_states"] == pytest.approx(1.0)
     assert scores["in_distribution_ratio_actions"] > 3
     assert scores["in_distribution_ratio"] > 1.5
+
+
+def test_a_dimension_the_data_never_moves_does_not_drown_the_others() -> None:
+    # Push-like spreads are their own units; a Kitchen part that never moves (std 1e-6)
+    # counts in a thousandth of the largest spread, and all-constant data in ones
+    push = np.array([100.0, 120.0, 90.0, 95.0, 1.8])
+    np.testing.assert_array_equal(M.std_scale(push), push)
+    np.testing.assert_allclose(M.std_scale([0.9, 1e-6, 0.0]), [0.9, 9e-4, 9e-4])
+    np.testing.assert_array_equal(M.std_scale(np.zeros(3)), np.ones(3))
+    drift = np.zeros((1, 5, 3))
+    drift[0, 4] = [0.9, 1e-3, 0.0]  # one std along the arm, a millimetre on the kettle
+    features = M.displacement_features(drift, np.array([0.9, 1e-6, 1e-6]), stride=4)
+    np.testing.assert_allclose(features, [[1.0, 1e-3 / 9e-4, 0.0]])

@@ -447,7 +447,7 @@ def _strategy_of_rollouts(view: DatasetView, labels: EvalLabels, results: list[R
     ep = view.episodes
     disp = ep.observations[ep.episode_ends - 1] - ep.observations[ep.episode_starts]
     ep_mode = labels.mode[ep.episode_starts]
-    scale = ep.observations.std(axis=0) + 1e-8
+    scale = M.std_scale(ep.observations.std(axis=0))
     centroids = np.stack([disp[ep_mode == j].mean(0) for j in np.unique(ep_mode)]) / scale
     part = Part()
     covered = set()

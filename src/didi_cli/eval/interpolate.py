@@ -20,6 +20,7 @@ from pydantic import Field
 from didi_cli.config import Config
 from didi_cli.data.view import trained_on
 from didi_cli.errors import UsageError
+from didi_cli.eval import metrics as M
 from didi_cli.eval.evaluate import pick_starts
 from didi_cli.eval.rollout import ReplanEvery, Rollouts, require_simulator, rollout
 from didi_cli.skills import open_behaviour
@@ -79,7 +80,7 @@ def outcomes(
 
     idx = np.arange(len(lengths))
     last, first = observations[idx, lengths], observations[:, 0]
-    scale = np.where(np.asarray(std) > 1e-8, std, 1.0)
+    scale = M.std_scale(std)
     if push_shape(env_id) is not None:  # the block's final pose; the angle on the circle
         pos = last[:, 2:4] / scale[2:4]
         angle = np.stack([np.cos(last[:, 4]), np.sin(last[:, 4])], axis=1)

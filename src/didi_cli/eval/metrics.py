@@ -17,12 +17,27 @@ FEATURE_SPACE = (
 )
 
 
+# a dimension is measured in its own standard deviations only down to this share of the
+# largest one's: a part the data never moves (Kitchen's kettle and hinge doors: std 1e-6)
+# would otherwise turn a plan's 1e-3 drift into thousands of units and drown every other
+# dimension; Push's and the walkers' dimensions all lie above it
+SCALE_FLOOR = 1e-3
+
+
+def std_scale(std: npt.ArrayLike) -> npt.NDArray[np.float64]:
+    """The per-dimension units of the feature spaces: the data's standard deviation, at
+    least ``SCALE_FLOOR`` times the largest (1 where every dimension is constant)."""
+    s = np.asarray(std, dtype=np.float64)
+    top = float(s.max()) if s.size else 0.0
+    return np.maximum(s, SCALE_FLOOR * top) if top > 1e-12 else np.ones_like(s)
+
+
 def displacement_features(
     observations: npt.NDArray[np.floating], std: npt.NDArray[np.floating], stride: int = 4
 ) -> F:
     """(..., H, obs_dim) raw -> (..., F) features."""
     obs = np.asarray(observations, dtype=np.float64)
-    scale = np.where(np.asarray(std) > 1e-8, std, 1.0)
+    scale = std_scale(std)
     steps = np.arange(stride, obs.shape[-2], stride)
     if steps.size == 0:
         steps = np.array([obs.shape[-2] - 1])
@@ -35,7 +50,7 @@ def segment_features(
 ) -> F:
     """(..., H, D) raw -> (..., F): absolute rows every ``stride`` steps in std units."""
     seg = np.asarray(segments, dtype=np.float64)
-    scale = np.where(np.asarray(std) > 1e-8, std, 1.0)
+    scale = std_scale(std)
     return (seg[..., ::stride, :] / scale).reshape(*seg.shape[:-2], -1)
 
 
@@ -63,7 +78,7 @@ def skill_features(
 def roughness(observations: npt.NDArray[np.floating], std: npt.NDArray[np.floating]) -> float:
     """Mean absolute second difference of the states over time, in std units: how jagged
     a trajectory is (0 for a straight line at constant speed)."""
-    obs = np.asarray(observations, dtype=np.float64) / np.where(np.asarray(std) > 1e-8, std, 1.0)
+    obs = np.asarray(observations, dtype=np.float64) / std_scale(std)
     return float(np.abs(np.diff(obs, n=2, axis=-2)).mean())
 
 

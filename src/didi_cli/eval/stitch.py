@@ -222,7 +222,7 @@ def _windows(
 
 def _movement(obs: npt.NDArray[np.floating], std: npt.NDArray[np.floating], steps: int) -> Any:
     """Path length in std units of every ``steps``-step run of states."""
-    scale = np.where(np.asarray(std) > 1e-8, std, 1.0)
+    scale = M.std_scale(std)
     step = np.linalg.norm(np.diff(obs / scale, axis=0), axis=1)
     if len(step) < steps:
         return np.zeros(0)
