@@ -165,13 +165,17 @@ def main() -> None:
     timings["diffuser"] = runner.stage(skills(["diffuser"]))  # guided by the DIDI runs
     evaluated = time.time()
 
-    def compare(dataset: str) -> dict[str, Any]:
-        # no videos: the report shows figures, and a Kitchen video takes minutes to render
-        runs = [f"skills/{dataset}-{m}-s{s}" for m in METHODS for s in args.seeds]
+    def compare(job: tuple[str, str]) -> dict[str, Any]:
+        # one comparison per dataset and method, so that the evaluations run args.jobs at a
+        # time; no videos: the report shows figures, and a Kitchen video takes minutes
+        dataset, method = job
+        runs = [f"skills/{dataset}-{method}-s{s}" for s in args.seeds]
         return runner.output("evaluate", *runs, "--set", "video=none")
 
+    jobs = [(d, m) for d in args.datasets for m in METHODS]
     with ThreadPoolExecutor(args.jobs) as pool:
-        comparisons = dict(zip(args.datasets, pool.map(compare, args.datasets), strict=True))
+        done = dict(zip(jobs, pool.map(compare, jobs), strict=True))
+    comparisons = {d: [done[(d, m)] for m in METHODS] for d in args.datasets}
     timings["evaluation"] = time.time() - evaluated
     write_report(args, runner, comparisons, timings, time.time() - started)
 
@@ -179,7 +183,7 @@ def main() -> None:
 def write_report(
     args: argparse.Namespace,
     runner: Runner,
-    comparisons: dict[str, dict[str, Any]],
+    comparisons: dict[str, list[dict[str, Any]]],
     timings: dict[str, float],
     total: float,
 ) -> None:
@@ -196,9 +200,10 @@ def write_report(
         f" dataset, {args.prior_steps} steps), {args.skill_steps} steps per skill run, the"
         f" Diffuser planner with {args.plans} plans."
     )
-    for dataset, result in comparisons.items():
-        rows = [Row(str(g["method"]), g["mean"], g["std"]) for g in result["groups"]]
-        first = runner.store / ref_path(str(result["evaluations"][0]))
+    for dataset, results in comparisons.items():
+        groups = [g for result in results for g in result["groups"]]
+        rows = [Row(str(g["method"]), g["mean"], g["std"]) for g in groups]
+        first = runner.store / ref_path(str(results[0]["evaluations"][0]))
         data_div = json.loads(first.read_text())["metrics"]["data_diversity"]
         columns = KITCHEN_COLUMNS if dataset in SKILLS else COLUMNS
         lines = [
@@ -213,10 +218,20 @@ def write_report(
         for r in rows:
             cells = [fmt(r.mean.get(k), r.std.get(k)) for k, _ in columns]
             lines.append(f"| {r.method} | " + " | ".join(cells) + " |")
-        for png in sorted(Path(str(result["figure"])).parent.glob("*.png")):
-            target = figures / f"diversity-{dataset}-{png.name}"
-            shutil.copy(png, target)
-            lines += ["", f"![{png.stem}](figures/{target.name})"]
+        # each method's plans from shared starts (its comparison's grid), and what DIDI's
+        # first run did in closed loop (its evaluation's figure)
+        pngs = [
+            (f"{method}-{png.name}", png)
+            for method, result in zip(METHODS, results, strict=True)
+            for png in sorted(Path(str(result["figure"])).parent.glob("skills-*.png"))
+        ]
+        didi_eval = runner.store / ref_path(str(results[0]["evaluations"][0]))
+        pngs += [(f"didi-s{args.seeds[0]}-skills.png", didi_eval.parent / "skills.png")]
+        for name, png in pngs:
+            if png.is_file():
+                target = figures / f"diversity-{dataset}-{name}"
+                shutil.copy(png, target)
+                lines += ["", f"![{Path(name).stem}](figures/{target.name})"]
         mine = [c for c in runner.commands if f"{dataset}" in c]
         lines += ["", "Commands:", "", "```", *mine, "```", ""]
         sections[dataset] = "\n".join(lines)
