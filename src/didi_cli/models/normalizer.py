@@ -13,7 +13,8 @@ from torch import nn
 class Normalizer(nn.Module):
     """Min-max per feature: raw (…, D) <-> normalised (…, D) in [-1, 1].
 
-    Constant features map to 0. The bounds are buffers, so they travel in the state dict.
+    Constant features map to 0 and back to their constant. The bounds are buffers, so they
+    travel in the state dict.
     """
 
     low: torch.Tensor
@@ -39,23 +40,28 @@ class Normalizer(nn.Module):
         norm.high.copy_(torch.as_tensor(high, dtype=torch.float32))
         return norm
 
-    def _scale(self) -> torch.Tensor:
+    def units(self) -> torch.Tensor:
+        """(D,) raw units per normalised unit (1 for a constant feature)."""
         span = self.high - self.low
         return torch.where(span > 1e-8, span, torch.ones_like(span)) / 2
 
     def normalize(self, x: torch.Tensor) -> torch.Tensor:
-        return (x - (self.low + self.high) / 2) / self._scale()
+        return (x - (self.low + self.high) / 2) / self.units()
 
     def normalize_leading(self, x: torch.Tensor) -> torch.Tensor:
         """Normalises the first x.shape[-1] features only: raw observations against the
         observation block of [observation, action] rows."""
         d = x.shape[-1]
-        return (x - ((self.low + self.high) / 2)[:d]) / self._scale()[:d]
+        return (x - ((self.low + self.high) / 2)[:d]) / self.units()[:d]
 
     def normalize_leading_(self, x: torch.Tensor) -> torch.Tensor:
         """``normalize_leading`` in place, for a tensor the caller owns (no second copy)."""
         d = x.shape[-1]
-        return x.sub_(((self.low + self.high) / 2)[:d]).div_(self._scale()[:d])
+        return x.sub_(((self.low + self.high) / 2)[:d]).div_(self.units()[:d])
 
     def unnormalize(self, x: torch.Tensor) -> torch.Tensor:
-        return x * self._scale() + (self.low + self.high) / 2
+        """Raw values; a feature the data holds constant comes out as that constant: its
+        unit is 1, so a model's small error there would be a raw drift the data never
+        shows (Kitchen's parts that no episode moves)."""
+        raw = x * self.units() + (self.low + self.high) / 2
+        return torch.where(self.high - self.low <= 1e-8, self.low, raw)

@@ -408,9 +408,7 @@ def check_export(skills: Skills, folder: Path) -> float:
     run = _runner(config, folder)
     module = skills.as_module().cpu()
     d = module.obs_dim + module.act_dim
-    unnormalize = module.policy.normalizer.unnormalize
-    per_unit = unnormalize(torch.ones(d)) - unnormalize(torch.zeros(d))  # raw per normalised
-    scale = per_unit[module.obs_dim :].detach().numpy()
+    scale = module.policy.normalizer.units()[module.obs_dim : d].detach().cpu().numpy()
     worst, worst_normalised = 0.0, 0.0
     for batch in CHECK_BATCHES:
         inputs = example_inputs(module, batch)
