@@ -16,8 +16,8 @@ def test_it_round_trips_and_holds_a_constant_feature_at_its_value() -> None:
     assert float(z[:, :2].abs().max()) == 1.0 and float(z[:, 2].abs().max()) == 0.0
     torch.testing.assert_close(norm.unnormalize(z), x)
     # a model's small error in normalised units: a raw error in the moving features, none
-    # in the one the data never moves (its unit is 1, so it would be a raw drift of 0.01)
+    # in the one the data never moves (its unit is 0.5: it would be a raw drift of 0.005)
     back = norm.unnormalize(z + 0.01)
     torch.testing.assert_close(back[:, 2], x[:, 2], rtol=0, atol=0)
     assert float((back[:, :2] - x[:, :2]).abs().min()) > 0
-    torch.testing.assert_close(norm.units(), torch.tensor([1.0, 2.0, 1.0]))
+    torch.testing.assert_close(norm.units(), torch.tensor([1.0, 2.0, 0.5]))

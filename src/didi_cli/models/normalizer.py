@@ -41,7 +41,7 @@ class Normalizer(nn.Module):
         return norm
 
     def units(self) -> torch.Tensor:
-        """(D,) raw units per normalised unit (1 for a constant feature)."""
+        """(D,) raw units per normalised unit (0.5 for a constant feature)."""
         span = self.high - self.low
         return torch.where(span > 1e-8, span, torch.ones_like(span)) / 2
 
@@ -61,7 +61,7 @@ class Normalizer(nn.Module):
 
     def unnormalize(self, x: torch.Tensor) -> torch.Tensor:
         """Raw values; a feature the data holds constant comes out as that constant: its
-        unit is 1, so a model's small error there would be a raw drift the data never
+        unit is 0.5, so a model's small error there would be a raw drift the data never
         shows (Kitchen's parts that no episode moves)."""
         raw = x * self.units() + (self.low + self.high) / 2
         return torch.where(self.high - self.low <= 1e-8, self.low, raw)
