@@ -27,6 +27,8 @@ _PACKAGES = (
     "zarr",
     "numcodecs",
     "mujoco",
+    "gymnasium-robotics",
+    "mink",
 )
 
 
