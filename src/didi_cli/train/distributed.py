@@ -99,6 +99,9 @@ def joined(device: torch.device) -> Iterator[World]:
     dist.init_process_group(backend=backend)
     try:
         yield world()
+        # no rank tears the group down while another still talks through it (rank 0 hosts
+        # the rendezvous store): a rank left alone aborted at exit now and then under load
+        dist.barrier()
     finally:
         dist.destroy_process_group()
 
