@@ -39,8 +39,10 @@ from typing import Any
 
 from runner import ROOT, Job, Runner, commit, gpu
 
+from didi_cli.eval.compare import Group, compare
 from didi_cli.eval.evaluate import EvalConfig
 from didi_cli.eval.metrics import SKILL_FEATURE_SPACE
+from didi_cli.store import Store
 
 DATASETS = ("push-t-mix", "push-f-mix", "push-7-mix", "pusht-human", "kitchen-mix")
 SKILLS = {"kitchen-mix": 7}  # K per dataset: its strategies (Push: 4)
@@ -165,7 +167,7 @@ def main() -> None:
     timings["diffuser"] = runner.stage(skills(["diffuser"]))  # guided by the DIDI runs
     evaluated = time.time()
 
-    def compare(job: tuple[str, str]) -> dict[str, Any]:
+    def evaluate_method(job: tuple[str, str]) -> dict[str, Any]:
         # one comparison per dataset and method, so that the evaluations run args.jobs at a
         # time; no videos: the report shows figures, and a Kitchen video takes minutes
         dataset, method = job
@@ -174,7 +176,7 @@ def main() -> None:
 
     jobs = [(d, m) for d in args.datasets for m in METHODS]
     with ThreadPoolExecutor(args.jobs) as pool:
-        done = dict(zip(jobs, pool.map(compare, jobs), strict=True))
+        done = dict(zip(jobs, pool.map(evaluate_method, jobs), strict=True))
     comparisons = {d: [done[(d, m)] for m in METHODS] for d in args.datasets}
     timings["evaluation"] = time.time() - evaluated
     write_report(args, runner, comparisons, timings, time.time() - started)
@@ -201,8 +203,11 @@ def write_report(
         f" Diffuser planner with {args.plans} plans."
     )
     for dataset, results in comparisons.items():
-        groups = [g for result in results for g in result["groups"]]
-        rows = [Row(str(g["method"]), g["mean"], g["std"]) for g in groups]
+        rows = [
+            Row(g.method, g.mean, g.std)
+            for result in results
+            for g in regroup(runner.store, result["evaluations"])
+        ]
         first = runner.store / ref_path(str(results[0]["evaluations"][0]))
         data_div = json.loads(first.read_text())["metrics"]["data_diversity"]
         columns = KITCHEN_COLUMNS if dataset in SKILLS else COLUMNS
@@ -255,6 +260,18 @@ half the start states. Kitchen's closed loop: main tasks, the distinct tasks tha
 main task of some skill whose episodes complete it at least half the time (the env's own
 completion check); tasks an episode, the tasks a closed-loop episode completes.
 """
+
+
+def regroup(store: Path, evaluations: Sequence[str]) -> list[Group]:
+    """The groups of a comparison, from its evaluations' own metrics: the metrics compared
+    now, whichever didi version wrote the comparison."""
+    st = Store(store)
+    pairs = []
+    for ref in evaluations:
+        evaluation = st.resolve(ref)
+        skills = next(p.ref for p in evaluation.manifest.parents if p.role == "skills")
+        pairs.append((st.resolve(skills), evaluation.manifest.metrics))
+    return compare(pairs)
 
 
 def compose(header: str, sections: dict[str, str]) -> str:

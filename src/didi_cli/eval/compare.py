@@ -17,6 +17,9 @@ COMPARED = (
     "in_distribution_ratio",
     "mode_coverage",  # only where the data has infos/mode labels (evaluation only)
     "success_rate",
+    "executed_discriminability",  # closed loop: do skills that plan apart act apart
+    "kitchen_main_tasks",  # Kitchen only
+    "tasks_per_episode",
 )
 
 
