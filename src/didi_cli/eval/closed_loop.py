@@ -14,6 +14,8 @@ most often.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import numpy.typing as npt
 
@@ -68,6 +70,20 @@ def stalled(r: Rollouts) -> npt.NDArray[np.bool_]:
     return (~r.success) & (np.linalg.norm(last - before, axis=-1) < STALL_PIXELS)
 
 
+def executed_discriminability(
+    results: list[Rollouts], std: npt.NDArray[np.floating], stride: int = 4
+) -> dict[str, float]:
+    """``{"executed_discriminability": ...}``: the held-out discriminability of the executed
+    windows, where every skill has some; else empty."""
+    if len(results) < 2:
+        return {}
+    feats, skill, start = executed_windows(results, std, stride)
+    if len(np.unique(skill)) < len(results):
+        return {}
+    accuracy = M.heldout_accuracy(feats, skill, start)
+    return {"executed_discriminability": round(accuracy, 6)} if np.isfinite(accuracy) else {}
+
+
 def executed_windows(
     results: list[Rollouts], std: npt.NDArray[np.floating], stride: int = 4
 ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.int64], npt.NDArray[np.int64]]:
@@ -112,12 +128,7 @@ def push_scores(
         "success_high": round(high, 6),
         "stalled_share": round(float(np.concatenate(still).mean()), 6),
     }
-    if len(results) > 1:
-        feats, skill, start = executed_windows(results, std, stride)
-        if len(np.unique(skill)) == len(results):
-            accuracy = M.heldout_accuracy(feats, skill, start)
-            if np.isfinite(accuracy):
-                metrics["executed_discriminability"] = round(accuracy, 6)
+    metrics.update(executed_discriminability(results, std, stride))
     return metrics, per_skill
 
 
@@ -132,12 +143,12 @@ KITCHEN_NOTE = (
 
 def kitchen_scores(
     results: list[Rollouts], std: npt.NDArray[np.floating], stride: int = 4
-) -> tuple[dict[str, float], list[dict[str, object]]]:
+) -> tuple[dict[str, float], list[dict[str, Any]]]:
     """(overall metrics, one entry per skill) of Kitchen episodes, one ``Rollouts`` per
     skill: which of the seven tasks each skill's episodes complete."""
     from didi_cli.envs.kitchen import TASKS, first_completions
 
-    per_skill: list[dict[str, object]] = []
+    per_skill: list[dict[str, Any]] = []
     main: set[int] = set()
     done_any = np.zeros(len(TASKS), dtype=bool)
     counts = []
@@ -155,7 +166,7 @@ def kitchen_scores(
         per_skill.append({
             "main_task": TASKS[best] if share[best] > 0 else "none",
             "main_task_share": round(float(share[best]), 4),
-            "tasks_per_episode": round(float(done.sum(axis=1).mean()), 4),
+            "tasks_per_episode": round(float(counts[-1].mean()), 4),
             "completed": {t: round(float(v), 4) for t, v in zip(TASKS, share, strict=True) if v},
         })  # fmt: skip
     metrics = {
@@ -163,10 +174,5 @@ def kitchen_scores(
         "kitchen_tasks_done": float(done_any.sum()),
         "tasks_per_episode": round(float(np.concatenate(counts).mean()), 6),
     }
-    if len(results) > 1:
-        feats, skill, start = executed_windows(results, std, stride)
-        if len(np.unique(skill)) == len(results):
-            accuracy = M.heldout_accuracy(feats, skill, start)
-            if np.isfinite(accuracy):
-                metrics["executed_discriminability"] = round(accuracy, 6)
+    metrics.update(executed_discriminability(results, std, stride))
     return metrics, per_skill

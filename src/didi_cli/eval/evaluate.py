@@ -412,7 +412,7 @@ def rollout_scores(
     }
     if is_kitchen(view.env_id):
         metrics, kitchen = kitchen_scores(results, std)
-        part = Part(metrics, [dict(p) for p in kitchen])
+        part = Part(metrics, kitchen)
         part.metrics["return_mean"] = round(float(np.mean([r.returns.mean() for r in results])), 6)
         part.notes["closed_loop"] = KITCHEN_NOTE.format(**shape)
         if labels is not None:
