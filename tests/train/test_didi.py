@@ -12,7 +12,7 @@ import torch
 from didi_cli.models.diffusion import DiffusionPrior, PriorConfig
 from didi_cli.models.skills import Discriminator, RewardModel, SkillPolicy
 from didi_cli.skills.config import SkillConfig
-from didi_cli.train.didi import DIDIObjective
+from didi_cli.train.didi import DIDIObjective, match, medoids
 
 OBS, ACT, H = 5, 2, 8
 
@@ -27,7 +27,8 @@ def objective(condition: Condition = "inpaint", **settings: object) -> DIDIObjec
     )
     prior = DiffusionPrior(OBS, ACT, tiny).requires_grad_(False)
     config = SkillConfig.model_validate(
-        {"skills": 3, "channels": 8, "dim_mults": (1, 2), **settings}
+        # each skill's own nearest sample unless a test asks for the matched bank
+        {"skills": 3, "channels": 8, "dim_mults": (1, 2), "bank_match": "nearest", **settings}
     )
     policy = SkillPolicy(OBS, ACT, num_skills=3, horizon=H, channels=8, dim_mults=(1, 2))
     disc = Discriminator(OBS, H, 3, 16)
@@ -57,9 +58,9 @@ def test_nearest_sample_target_is_the_closest_bank_sample() -> None:
     bank = obj.bank
     pick = torch.tensor([2, 0, 1, 2])
     segment = bank[torch.arange(4), pick] + 0.01 * torch.randn(4, H, OBS + ACT)
-    target, weight = obj.prior_target(segment, obj.starts, bank)
+    target, moved = obj.prior_target(segment, obj.starts, bank)
     torch.testing.assert_close(target, bank[torch.arange(4), pick])
-    torch.testing.assert_close(weight, torch.ones(4))
+    torch.testing.assert_close(moved, torch.zeros(4))  # no matching: nothing moved
 
 
 def test_a_rewarded_target_trades_nearness_for_reward() -> None:
@@ -213,3 +214,44 @@ def test_executing_a_plan_follows_its_motion_from_the_given_state() -> None:
     torch.testing.assert_close(out[:, 0, OBS:], idm(state, later))
     rows = H - 1 - k
     torch.testing.assert_close(out[:, rows:, OBS:], plan[:, rows:, OBS:])  # nothing that far
+
+
+def test_medoids_give_separate_modes_separate_representatives() -> None:
+    torch.manual_seed(0)
+    centres = torch.randn(4, 1, H, OBS + ACT) * 5  # four well-apart behaviours
+    samples = (centres + 0.05 * torch.randn(4, 4, H, OBS + ACT)).reshape(1, 16, H, OBS + ACT)
+    samples = samples[:, torch.randperm(16)]
+    reps = medoids(samples, 4)
+    assert reps.shape == (1, 4, H, OBS + ACT)
+    nearest_centre = ((reps[0][:, None] - centres[None, :, 0]) ** 2).mean(dim=(2, 3)).argmin(1)
+    assert sorted(nearest_centre.tolist()) == [0, 1, 2, 3]
+    # every representative is one of the samples, not a blend
+    assert all(((samples[0] - r).abs().amax(dim=(1, 2)) == 0).any() for r in reps[0])
+    assert medoids(samples, 16) is samples  # as many skills as samples: all of them
+
+
+def test_matching_gives_each_skill_at_a_state_its_own_column() -> None:
+    cost = torch.zeros(2, 3, 3)  # three skills that all prefer column 0
+    cost[:, :, 1:] = 1.0
+    cost[1, 2, 0] = -1.0  # at the second state skill 2 wants it most
+    choice = match(cost)
+    assert all(sorted(row.tolist()) == [0, 1, 2] for row in choice)
+    assert choice[0, 0] == 0 and choice[1, 2] == 0  # the cheapest claim is served first
+    # more skills than columns: every column once before any twice
+    crowded = match(torch.rand(5, 5, 2))
+    assert all(sorted(row.tolist()) in ([0, 0, 0, 1, 1], [0, 0, 1, 1, 1]) for row in crowded)
+
+
+def test_matched_batches_hold_every_skill_at_each_state_on_distinct_targets() -> None:
+    obj = objective(
+        prior_target="nearest-sample", bank_states=4, bank_samples=5, bank_match="matched"
+    )
+    assert obj.bank is not None and obj.bank.shape[1] == 3  # K = 3 medoids per state
+    state, z, idx = obj._batch(obj.starts, 7)
+    assert z.tolist() == [0, 1, 2] * 3 and (idx.reshape(3, 3) == idx[::3, None]).all()
+    segment = obj.policy(state, torch.nn.functional.one_hot(z, 3).float()).detach()
+    target, moved = obj.prior_target(segment, state, obj.bank[idx], None, z)
+    for group in target.reshape(3, 3, H, OBS + ACT):  # one state's three skills
+        assert (group[0] - group[1]).abs().max() > 0 and (group[1] - group[2]).abs().max() > 0
+    assert moved.shape == (9,) and set(moved.tolist()) <= {0.0, 1.0}
+    assert "val/moved_off_nearest" in obj.validate()

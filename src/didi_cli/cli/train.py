@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 from pydantic import BaseModel
+from rich.markup import escape
 
 from didi_cli import config as cfg
 from didi_cli import progress
@@ -206,6 +207,7 @@ def train_skills(
     """Train K diverse skills against a frozen prior (publishes skills/NAME); --set method=
     kmeans-di|vae-di|vae-di-fixed|diffuser|single builds a baseline instead."""
     from didi_cli.skills.config import SkillConfig
+    from didi_cli.train.didi import skills_alike
     from didi_cli.train.didi import train_skills as run
 
     with _one_voice():
@@ -225,3 +227,6 @@ def train_skills(
                 fresh=fresh, logger=logger,
             )  # fmt: skip
             _report(artifact, json_)
+            alike = skills_alike(artifact)
+            if alike:
+                stderr.print(f"[yellow]warning:[/yellow] {escape(alike)}", soft_wrap=True)

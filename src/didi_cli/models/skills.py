@@ -66,6 +66,12 @@ class SkillPolicy(nn.Module):
             dim_mults=dim_mults,
         )
         self.normalizer = Normalizer(obs_dim + act_dim)
+        # the output layer starts at zero: a fresh U-Net writes per-step noise that a short
+        # training does not smooth away, leaving jagged plans (results/discovery.md)
+        out_layer = self.net.final[-1]
+        assert isinstance(out_layer, nn.Conv1d)
+        nn.init.zeros_(out_layer.weight)
+        nn.init.zeros_(out_layer.bias)
 
     def forward(
         self, state: torch.Tensor, z: torch.Tensor, past: torch.Tensor | None = None

@@ -87,6 +87,11 @@ class SkillConfig(Config):
         default=16, gt=1, description="nearest-sample: prior samples per bank state"
     )
     bank_steps: int = Field(default=10, gt=0, description="nearest-sample: DDIM steps per sample")
+    bank_match: Literal["nearest", "matched"] = Field(
+        default="matched",
+        description="nearest-sample: each skill takes its own nearest sample, or the K skills at "
+        "a state take K distinct medoids of its samples (matched)",
+    )
     noise_low: float = Field(
         default=0.05, ge=0.0, le=1.0, description="ddim / one-step: lowest noise level drawn"
     )
@@ -219,6 +224,7 @@ ABSENT_MEANS: dict[str, Any] = {
     "execute": 1,
     "history": 1,
     "modes": 1,
+    "bank_match": "nearest",
 }
 
 

@@ -20,6 +20,16 @@ that q(z | sample) gives to z, so the diversity term chooses among the prior's o
 instead of only pushing the policy's segment, which on its own leaves the data before
 the skills part along the data's behaviours.
 
+Chosen for each skill on its own, the nearest sample lets skills that start alike share
+one: they are pulled together, the discriminator cannot tell them apart and the
+diversity term has nothing to push on, so they stay on fewer of the prior's modes than
+there are skills. ``bank_match = "matched"`` (the default) shares out instead: each
+state's samples are reduced once to K medoids (separate modes get separate ones), each
+step plans every skill at each of its states, and the skills there are matched to
+distinct medoids, cheapest (nearest, claimed) first. The share of skills the matching
+moves off their own nearest choice is logged (``objective/moved_off_nearest``): high
+while the skills are alike, falling as they part.
+
 The VAE-DI baselines are this objective with a trajectory VAE as the prior: the target is
 decoder(encoder(tau)) for ``vae-di`` and decoder(v), v ~ N(0, I), for ``vae-di-fixed``.
 ``diffuser`` trains nothing: it publishes a planner over the prior, guided by the
@@ -117,6 +127,10 @@ class DIDIObjective:
             # the policy trains on the bank's start states only, each with its samples
             starts, self.bank = self._sample_bank(starts, config.bank_states, config.seed)
             val_starts, self.val_bank = self._sample_bank(val_starts, 256, config.seed + 1)
+            if config.bank_match == "matched":
+                # each state's samples reduced once to K representatives the skills share out
+                self.bank = medoids(self.bank, config.skills)
+                self.val_bank = medoids(self.val_bank, config.skills)
         self.starts, self.val_starts = starts, val_starts
         self.policy_opt = torch.optim.Adam(policy.parameters(), lr=config.learning_rate)
         self.disc_opt = torch.optim.Adam(disc.parameters(), lr=config.disc_learning_rate)
@@ -180,9 +194,19 @@ class DIDIObjective:
     def _batch(
         self, starts: torch.Tensor, size: int
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        idx = torch.randint(0, starts.shape[0], (size,), device=starts.device)
-        z = torch.randint(0, self.config.skills, (size,), device=starts.device)
+        k, dev = self.config.skills, starts.device
+        if self._matched:  # every skill at each state, rows grouped by state
+            count = -(-size // k)
+            idx = torch.randint(0, starts.shape[0], (count,), device=dev).repeat_interleave(k)
+            z = torch.arange(k, device=dev).repeat(count)
+        else:
+            idx = torch.randint(0, starts.shape[0], (size,), device=dev)
+            z = torch.randint(0, k, (size,), device=dev)
         return starts[idx], z, idx
+
+    @property
+    def _matched(self) -> bool:
+        return self.bank is not None and self.config.bank_match == "matched"
 
     def prior_target(
         self,
@@ -192,7 +216,8 @@ class DIDIObjective:
         bank_reward: torch.Tensor | None = None,
         z: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """(detached target segment, per-sample weight) for the prior regulariser.
+        """(detached target segment, (B,) 1 where the matching moved the row off its own
+        nearest sample) for the prior regulariser.
 
         bank: (B, S, H, D) prior samples at each row's start state, for "nearest-sample";
         bank_reward: (B, S) their rewards R(tau) when the reward acts through the target.
@@ -205,7 +230,7 @@ class DIDIObjective:
                     target = prior.reconstruct(segment.detach())
                 else:
                     target = prior.sample(state)
-            return target, torch.ones(b, device=segment.device)
+            return target, segment.new_zeros(b)
         big_n = prior.num_steps
         if bank is not None:
             dist = ((bank - segment.detach()[:, None]) ** 2).mean(dim=(2, 3))
@@ -217,8 +242,13 @@ class DIDIObjective:
                     logq = F.log_softmax(self.disc(bank.flatten(0, 1)), dim=-1)
                 claim = logq.reshape(*bank.shape[:2], -1)[torch.arange(b), :, z]  # (B, S)
                 dist = dist - claim_weight * claim  # near, and this skill's
-            nearest = bank[torch.arange(b, device=bank.device), dist.argmin(dim=1)]
-            return nearest, torch.ones(b, device=segment.device)
+            own = dist.argmin(dim=1)
+            # matched: rows come K at a time, one state's skills, each given its own sample
+            chosen = (
+                match(dist.reshape(-1, c.skills, dist.shape[1])).flatten() if self._matched else own
+            )
+            nearest = bank[torch.arange(b, device=bank.device), chosen]
+            return nearest, (chosen != own).float()
         low = int(c.noise_low * (big_n - 1))
         high = max(int(c.noise_high * (big_n - 1)), low + 1)
         n = torch.randint(low, high, (b,), device=segment.device)
@@ -229,7 +259,7 @@ class DIDIObjective:
                 target = prior.denoise(x_n, n, state, c.target_steps)
             else:
                 target = prior.predict_x0(x_n, n, state)
-        return target, torch.ones(b, device=segment.device)
+        return target, segment.new_zeros(b)
 
     def _losses(
         self,
@@ -242,15 +272,16 @@ class DIDIObjective:
         c = self.config
         onehot = F.one_hot(z, c.skills).float()
         segment = self.policy(state, onehot)
-        target, weight = self.prior_target(segment, state, bank, bank_reward, z)
+        target, moved = self.prior_target(segment, state, bank, bank_reward, z)
         # row 0 state is the given state in both; its action is the one executed
-        err = ((segment - target) ** 2).mean(dim=(1, 2))
-        prior_loss = (weight * err).mean()
+        prior_loss = ((segment - target) ** 2).mean()
         logits = self.disc(segment, noise=c.disc_noise)
         # diversity = log q(z|tau) - log p(z) with a uniform p(z)
         diversity = -F.cross_entropy(logits, z) + float(np.log(c.skills))
         total = prior_weight * prior_loss - c.diversity_weight * diversity
         parts = {"loss/prior_reg": prior_loss, "objective/diversity": diversity}
+        if self._matched:  # how often skills would have shared a sample: collapse pressure
+            parts["objective/moved_off_nearest"] = moved.mean()
         if self.reward is not None and c.reward_weight > 0:
             r = self.reward(segment).mean()
             if c.reward_via == "gradient" or bank is None:
@@ -278,6 +309,7 @@ class DIDIObjective:
         out["loss/discriminator"] = float(disc_loss.detach())
         return out
 
+    @torch.no_grad()
     def validate(self) -> dict[str, float]:
         # the same states and noise every time, without disturbing the training streams
         # (the device's included: manual_seed reseeds the GPUs too)
@@ -296,9 +328,53 @@ class DIDIObjective:
             "val/train_discriminator_accuracy": float(acc),
             **self.reward_fit,
         }
-        if "objective/reward" in parts:
-            out["val/reward"] = float(parts["objective/reward"])
+        for key in ("objective/reward", "objective/moved_off_nearest"):
+            if key in parts:
+                out["val/" + key.split("/")[1]] = float(parts[key])
         return out
+
+
+@torch.no_grad()
+def medoids(samples: torch.Tensor, k: int, rounds: int = 10) -> torch.Tensor:
+    """(N, min(k, S), H, D): k representatives of each state's S samples, k-medoids in
+    squared distance seeded by farthest points from the most central sample, so separate
+    modes of the prior get separate representatives before one mode gets two."""
+    n, s = samples.shape[:2]
+    if k >= s:
+        return samples
+    flat = samples.flatten(2)
+    d = torch.cdist(flat, flat) ** 2  # (N, S, S)
+    rows = torch.arange(n, device=samples.device)
+    chosen = [d.sum(dim=2).argmin(dim=1)]
+    closest = d[rows, chosen[0]]
+    for _ in range(k - 1):
+        chosen.append(closest.argmax(dim=1))
+        closest = torch.minimum(closest, d[rows, chosen[-1]])
+    centre = torch.stack(chosen, dim=1)  # (N, k)
+    for _ in range(rounds):
+        member = F.one_hot(d[rows[:, None], centre].argmin(dim=1), k).transpose(1, 2)  # (N,k,S)
+        within = (member.float() @ d).masked_fill(member == 0, float("inf"))
+        centre = within.argmin(dim=2)
+    return samples[rows[:, None], centre]
+
+
+def match(cost: torch.Tensor) -> torch.Tensor:
+    """(P, K) choices: at each of P states, K skills given distinct columns of their
+    (P, K, R) costs, greedily cheapest first; columns are reused only when R < K."""
+    p, k, r = cost.shape
+    copies = -(-k // r)
+    # a column's later copies cost more than any first one: reused once every column is taken
+    step = float(cost.max() - cost.min()) + 1.0
+    cost = torch.cat([cost + j * step for j in range(copies)], dim=2)
+    rows = torch.arange(p, device=cost.device)
+    choice = torch.empty(p, k, dtype=torch.long, device=cost.device)
+    for _ in range(k):
+        flat = cost.flatten(1).argmin(dim=1)
+        skill, column = flat // (r * copies), flat % (r * copies)
+        choice[rows, skill] = column % r
+        cost[rows, skill, :] = float("inf")
+        cost[rows, :, column] = float("inf")
+    return choice
 
 
 def _start_states(
@@ -466,6 +542,20 @@ def train_skills(
                 metrics=metrics,
                 info={"env": view.env_id},
             )
+
+
+def skills_alike(artifact: Artifact) -> str | None:
+    """A line when a DIDI run's skills came out alike: its discriminator, on the last
+    validation, tells them apart at most twice as often as chance."""
+    metrics, config = artifact.manifest.metrics, artifact.manifest.config
+    accuracy, k = metrics.get("val/train_discriminator_accuracy"), int(config.get("skills", 1))
+    if accuracy is None or k < 2 or accuracy > 2 / k:
+        return None
+    hint = "" if config.get("bank_match") == "matched" else "; try --set bank_match=matched"
+    return (
+        f"{artifact.ref}: the skills came out alike (told apart {accuracy:.0%} of the time, "
+        f"chance {1 / k:.0%}){hint}, or more --steps"
+    )
 
 
 def _publish_planner(
