@@ -71,6 +71,7 @@ class SkillPolicy(nn.Module):
         out_layer = self.net.final[-1]
         assert isinstance(out_layer, nn.Conv1d)
         nn.init.zeros_(out_layer.weight)
+        assert out_layer.bias is not None
         nn.init.zeros_(out_layer.bias)
 
     def forward(
