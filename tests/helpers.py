@@ -7,6 +7,7 @@ import socket
 import threading
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
+from typing import Any
 
 import h5py
 import numpy as np
@@ -145,3 +146,12 @@ TINY_SKILLS = sets(
     "idm_steps=20",
     "bank_states=64",
 )
+
+
+def random_throughout(module: Any) -> Any:
+    """An untrained torch module with its zero-initialised weights (a policy's output
+    layer) drawn at random too, so what it writes depends on every input."""
+    for weights in module.parameters():
+        if not weights.any():
+            weights.data.normal_(0.0, 0.1)
+    return module

@@ -12,11 +12,13 @@ from didi_cli.finetune.search import (
     split_pieces,
 )
 from didi_cli.models.skills import SkillPolicy
+from helpers import random_throughout
 
 
 def test_fit_starts_at_the_nearest_skill_and_recovers_the_blend_that_made_the_windows() -> None:
     torch.manual_seed(0)
-    policy = SkillPolicy(3, 2, num_skills=3, horizon=8, channels=8, dim_mults=(1, 2)).eval()
+    policy = SkillPolicy(3, 2, num_skills=3, horizon=8, channels=8, dim_mults=(1, 2))
+    policy = random_throughout(policy).eval()
     targets = torch.tensor([[0.62, 0.38, 0.0], [0.0, 0.0, 1.0]])  # a blend, and a skill
     with torch.no_grad():
         windows = [policy(torch.randn(64, 3), z.expand(64, -1)) for z in targets]

@@ -5,11 +5,13 @@ from __future__ import annotations
 import torch
 
 from didi_cli.models.skills import MixturePolicy, SkillPolicy
+from helpers import random_throughout
 
 
 def test_the_policy_reads_the_observations_before_the_state_only_with_history() -> None:
     torch.manual_seed(0)
     policy = SkillPolicy(3, 2, num_skills=2, horizon=8, channels=8, dim_mults=(1, 2), history=2)
+    random_throughout(policy)  # a fresh policy's output layer is zero: it writes no past
     state, z = torch.zeros(4, 3), torch.eye(2)[[0, 1, 0, 1]]
     still = policy(state, z)  # no past: as at an episode's start
     assert torch.equal(still, policy(state, z, state[:, None, :]))

@@ -21,6 +21,7 @@ from didi_cli.skills.config import SkillsRecord
 from didi_cli.skills.export import export_artifact, export_skills
 from didi_cli.skills.load import build_executor, build_policy
 from didi_cli.store import Artifact, Store
+from helpers import random_throughout
 
 OBS, ACT, H = 4, 2, 8
 KINDS = {  # a DIDI skill U-Net; the imitation that reads 2 past observations; a mixture
@@ -48,7 +49,7 @@ def tiny_skills(store: Store, kind: str, seed: int = 0, **settings: Any) -> Arti
             "dataset": "dataset/tiny@v1",
         }
     )
-    policy = build_policy(record, OBS, ACT, H)
+    policy = random_throughout(build_policy(record, OBS, ACT, H))
     policy.normalizer.low.copy_(-10 * torch.rand(OBS + ACT) - 1)
     policy.normalizer.high.copy_(50 * torch.rand(OBS + ACT) + 1)
     with store.draft("skills", kind) as draft:

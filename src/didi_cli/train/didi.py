@@ -27,8 +27,7 @@ there are skills. ``bank_match = "matched"`` (the default) shares out instead: e
 state's samples are reduced once to K medoids (separate modes get separate ones), each
 step plans every skill at each of its states, and the skills there are matched to
 distinct medoids, cheapest (nearest, claimed) first. The share of skills the matching
-moves off their own nearest choice is logged (``objective/moved_off_nearest``): high
-while the skills are alike, falling as they part.
+moves off their own nearest choice is logged (``objective/moved_off_nearest``).
 
 The VAE-DI baselines are this objective with a trajectory VAE as the prior: the target is
 decoder(encoder(tau)) for ``vae-di`` and decoder(v), v ~ N(0, I), for ``vae-di-fixed``.
