@@ -12,7 +12,7 @@ import torch
 from didi_cli.models.diffusion import DiffusionPrior, PriorConfig
 from didi_cli.models.skills import Discriminator, RewardModel, SkillPolicy
 from didi_cli.skills.config import SkillConfig
-from didi_cli.train.didi import DIDIObjective, match, medoids
+from didi_cli.train.didi import DIDIObjective, match, medoids, skills_alike
 
 OBS, ACT, H = 5, 2, 8
 
@@ -255,3 +255,19 @@ def test_matched_batches_hold_every_skill_at_each_state_on_distinct_targets() ->
         assert (group[0] - group[1]).abs().max() > 0 and (group[1] - group[2]).abs().max() > 0
     assert moved.shape == (9,) and set(moved.tolist()) <= {0.0, 1.0}
     assert "val/moved_off_nearest" in obj.validate()
+
+
+def test_a_run_whose_skills_came_out_alike_is_named_with_the_remedy() -> None:
+    def run(accuracy: float, skills: int = 4, match: str = "matched") -> SimpleNamespace:
+        manifest = SimpleNamespace(
+            metrics={"val/train_discriminator_accuracy": accuracy},
+            config={"skills": skills, "bank_match": match},
+        )
+        return SimpleNamespace(ref="skills/x@v1", manifest=manifest)
+
+    assert skills_alike(run(0.9)) is None  # type: ignore[arg-type]
+    line = skills_alike(run(0.3))  # type: ignore[arg-type]
+    assert line is not None and "came out alike" in line and "30%" in line and "25%" in line
+    assert "bank_match=matched" not in line  # already matched: more steps is what is left
+    assert "bank_match=matched" in str(skills_alike(run(0.3, match="nearest")))  # type: ignore[arg-type]
+    assert skills_alike(run(0.5, skills=1)) is None  # type: ignore[arg-type]
