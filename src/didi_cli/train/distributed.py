@@ -21,6 +21,7 @@ import sys
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
+from datetime import timedelta
 from typing import Any, NoReturn, TypeVar
 
 import torch
@@ -97,13 +98,30 @@ def joined(device: torch.device) -> Iterator[World]:
     if device.type == "cuda":
         torch.cuda.set_device(device)
     dist.init_process_group(backend=backend)
+    store, shape = dist.distributed_c10d._get_default_store(), world()  # rank 0 serves it
+    done = False
     try:
         yield world()
-        # no rank tears the group down while another still talks through it (rank 0 hosts
-        # the rendezvous store): a rank left alone aborted at exit now and then under load
+        # no rank tears the group down while another still talks through it: a rank left
+        # alone aborted at exit now and then ("terminate called without an active exception")
         dist.barrier()
+        done = True
     finally:
         dist.destroy_process_group()
+        if done:
+            _leave_in_order(store, shape)
+
+
+def _leave_in_order(store: Any, w: World) -> None:
+    """Rank 0 hosts the rendezvous store: it stays until every other rank has torn its
+    group down and said so, so no rank is left talking to a store that is gone."""
+    try:
+        if w.main:
+            store.wait([f"didi/left/{r}" for r in range(1, w.size)], timedelta(seconds=60))
+        else:
+            store.set(f"didi/left/{w.rank}", "1")
+    except Exception:  # a rank already gone: nothing left to order
+        return
 
 
 def agree(fn: Callable[[], T]) -> T:
