@@ -362,9 +362,11 @@ def match(cost: torch.Tensor) -> torch.Tensor:
     (P, K, R) costs, greedily cheapest first; columns are reused only when R < K."""
     p, k, r = cost.shape
     copies = -(-k // r)
-    # a column's later copies cost more than any first one: reused once every column is taken
-    step = float(cost.max() - cost.min()) + 1.0
-    cost = torch.cat([cost + j * step for j in range(copies)], dim=2)
+    if copies > 1:  # a column's later copies cost more than any first one (no host sync)
+        step = cost.max() - cost.min() + 1.0
+        cost = torch.cat([cost + j * step for j in range(copies)], dim=2)
+    else:
+        cost = cost.clone()  # masked below
     rows = torch.arange(p, device=cost.device)
     choice = torch.empty(p, k, dtype=torch.long, device=cost.device)
     for _ in range(k):

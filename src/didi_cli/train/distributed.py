@@ -98,7 +98,9 @@ def joined(device: torch.device) -> Iterator[World]:
     if device.type == "cuda":
         torch.cuda.set_device(device)
     dist.init_process_group(backend=backend)
-    store, shape = dist.distributed_c10d._get_default_store(), world()  # rank 0 serves it
+    # rank 0 serves the rendezvous store (a private torch call: without it, no ordering)
+    store = getattr(dist.distributed_c10d, "_get_default_store", lambda: None)()
+    shape = world()
     done = False
     try:
         yield world()
@@ -108,7 +110,7 @@ def joined(device: torch.device) -> Iterator[World]:
         done = True
     finally:
         dist.destroy_process_group()
-        if done:
+        if done and store is not None:
             _leave_in_order(store, shape)
 
 
