@@ -358,3 +358,7 @@ def test_child_arguments() -> None:
 
 if __name__ == "__main__":
     _rank(*json.loads(sys.argv[1]))
+    # as the CLI's ranks leave (didi_cli.cli._exit): at once, past libtorch's teardown
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)

@@ -7,6 +7,7 @@ import json
 import os
 import sys
 from pathlib import Path
+from typing import NoReturn
 
 import typer
 from rich.markup import escape
@@ -77,7 +78,7 @@ def main() -> None:
             ctx = getattr(exc, "ctx", None)
             if type(exc).__name__ == "NoArgsIsHelpError" and ctx is not None:
                 typer.echo(ctx.get_help())  # `didi` alone prints its help
-                sys.exit(0)
+                _exit(0)
             command = ctx.command_path.partition(" ")[2] if ctx is not None else ""
             hint = f"see didi {command} --help".replace("  ", " ")
             message = str(exc.format_message()).rstrip(".")  # type: ignore[attr-defined]
@@ -97,7 +98,19 @@ def main() -> None:
         )
     if code == ExitCode.INTERRUPTED:  # Ctrl-C outside a training loop
         _fail("interrupted", ExitCode.INTERRUPTED, json_mode=json_mode)
-    sys.exit(code if isinstance(code, int) else 0)
+    _exit(code if isinstance(code, int) else 0)
+
+
+def _exit(code: int) -> NoReturn:
+    """Ends the process with ``code``. A rank of a distributed run, its work done and
+    written, leaves at once: libtorch's teardown at interpreter exit now and then aborted
+    a finished rank (std::terminate, exit -6), which fails the whole torchrun job."""
+    module = sys.modules.get("didi_cli.train.distributed")
+    if module is not None and module.launched():
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    sys.exit(code)
 
 
 def _is_parse_error(exc: Exception) -> bool:
@@ -124,7 +137,7 @@ def _os_failure(exc: BaseException) -> DidiError | None:
     )
 
 
-def _fail(line: str, code: ExitCode, *, json_mode: bool) -> None:
+def _fail(line: str, code: ExitCode, *, json_mode: bool) -> NoReturn:
     line = " ".join(line.split())  # one line, whatever the message held
     stderr.print(f"[bold red]error:[/bold red] {escape(line)}", soft_wrap=True)
     if json_mode:
@@ -132,4 +145,4 @@ def _fail(line: str, code: ExitCode, *, json_mode: bool) -> None:
             json.dumps({"artifact": None, "error": {"code": int(code), "message": line}}) + "\n"
         )
         sys.stdout.flush()
-    sys.exit(int(code))
+    _exit(int(code))

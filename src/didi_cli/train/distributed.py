@@ -21,7 +21,6 @@ import sys
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
-from datetime import timedelta
 from typing import Any, NoReturn, TypeVar
 
 import torch
@@ -98,32 +97,12 @@ def joined(device: torch.device) -> Iterator[World]:
     if device.type == "cuda":
         torch.cuda.set_device(device)
     dist.init_process_group(backend=backend)
-    # rank 0 serves the rendezvous store (a private torch call: without it, no ordering)
-    store = getattr(dist.distributed_c10d, "_get_default_store", lambda: None)()
-    shape = world()
-    done = False
     try:
         yield world()
-        # no rank tears the group down while another still talks through it: a rank left
-        # alone aborted at exit now and then ("terminate called without an active exception")
+        # no rank tears the group down while another still talks through it
         dist.barrier()
-        done = True
     finally:
         dist.destroy_process_group()
-        if done and store is not None:
-            _leave_in_order(store, shape)
-
-
-def _leave_in_order(store: Any, w: World) -> None:
-    """Rank 0 hosts the rendezvous store: it stays until every other rank has torn its
-    group down and said so, so no rank is left talking to a store that is gone."""
-    try:
-        if w.main:
-            store.wait([f"didi/left/{r}" for r in range(1, w.size)], timedelta(seconds=60))
-        else:
-            store.set(f"didi/left/{w.rank}", "1")
-    except Exception:  # a rank already gone: nothing left to order
-        return
 
 
 def agree(fn: Callable[[], T]) -> T:
