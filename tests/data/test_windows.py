@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import torch
 
@@ -39,3 +41,25 @@ def test_the_rows_before_a_segment_stop_at_its_episodes_first() -> None:
     past = batches.past(torch.tensor([0, 1, 6, 9]), 2)[..., 0]
     assert past.tolist() == [[0, 0], [0, 0], [5, 5], [7, 8]]
     assert batches.take(torch.tensor([3]))[0, :, 0].tolist() == [3, 4, 4, 4]
+
+
+def test_numbered_windows_are_every_window_of_every_episode_in_order() -> None:
+    lengths = [5, 1, 2, 9, 4, 3]  # episodes shorter than the horizon hold no full window
+    arrays = episode_arrays(lengths, obs_dim=2, act_dim=1)
+    arrays["observations"][:, 0] = np.arange(sum(lengths))
+    episodes = Episodes(**arrays)
+    bounds = np.cumsum([0, *lengths])
+    for pad in (False, True):
+        seg = make_segments(episodes, 3, pad_end=pad)
+        every = [
+            a + j
+            for a, b in itertools.pairwise(bounds)
+            for j in range((b - a) if pad else b - a - 2)
+        ]
+        assert len(seg) == len(every)
+        assert seg.starts.tolist() == every
+        batches = SegmentBatches(seg, Normalizer(3), torch.device("cpu"))
+        taken = batches.take(torch.arange(len(seg)))
+        np.testing.assert_array_equal(taken.numpy(), seg.gather(np.arange(len(seg))))
+        held = seg.subset(np.array([0, 3]))
+        assert held.starts.tolist() == [s for s in every if s < 5 or 8 <= s < 17]

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 from types import SimpleNamespace
-from typing import Literal
+from typing import Any, Literal
 
 import pytest
 import torch
@@ -185,18 +185,24 @@ def test_early_fraction_is_the_share_of_states_from_the_first_steps() -> None:
     import numpy as np
 
     from didi_cli.data.episodes import from_episode_list
+    from didi_cli.models.normalizer import Normalizer
     from didi_cli.train.didi import _start_states
 
     obs = [np.arange(100, dtype=np.float32)[:, None] + 1000 * i for i in range(2)]
     episodes = from_episode_list(obs, [np.zeros((100, 1))] * 2, source="test")
     view = SimpleNamespace(episodes=episodes)
     ids = np.arange(2)
-    plain = _start_states(view, ids, "any")  # type: ignore[arg-type]
-    assert len(plain) == 200
-    mixed = _start_states(view, ids, "any", 0.25, 10)  # type: ignore[arg-type]
+    pool = (Normalizer(2), torch.device("cpu"))  # identity until fitted: raw states
+
+    def every(states: Any) -> np.ndarray:
+        return states[torch.arange(len(states))].numpy()
+
+    plain = every(_start_states(view, ids, "any", *pool))  # type: ignore[arg-type]
+    np.testing.assert_array_equal(np.sort(plain[:, 0]), np.concatenate([o[:, 0] for o in obs]))
+    mixed = every(_start_states(view, ids, "any", *pool, 0.25, 10))  # type: ignore[arg-type]
     early = (mixed[:, 0] % 1000) < 10
     assert abs(early.mean() - (0.25 + 0.75 * 0.1)) < 0.02  # the added copies, plus their own
-    initial = _start_states(view, ids, "initial")  # type: ignore[arg-type]
+    initial = every(_start_states(view, ids, "initial", *pool))  # type: ignore[arg-type]
     np.testing.assert_array_equal(initial[:, 0], [0, 1000])
 
 

@@ -22,22 +22,46 @@ IntArray = npt.NDArray[np.int64]
 
 @dataclass(frozen=True)
 class Segments:
-    """Start indices of every full window of ``horizon`` rows inside an episode."""
+    """Every window of ``horizon`` rows inside the episodes, numbered episode by episode.
+
+    Held as one (episode, count) pair per episode, never as an index of every window:
+    window i lies in the episode whose running count passes i (``locate``), so the index
+    costs the episodes, not the transitions (at 10M transitions, a per-window index of
+    starts, ends and owners was 0.7 GB).
+    """
 
     episodes: Episodes
     horizon: int
-    starts: IntArray  # (S,) row index of each segment's first step
-    episode_of: IntArray  # (S,) which episode each segment belongs to
+    ids: IntArray  # (E,) the episodes that hold windows, ascending
+    counts: IntArray  # (E,) how many windows each holds
 
     @cached_property
-    def ends(self) -> IntArray:
-        """(S,) the row after the last of each segment's episode."""
-        return self.episodes.episode_ends[self.episode_of].astype(np.int64)
+    def before(self) -> IntArray:
+        """(E + 1,) the windows before each episode's first; the last entry counts all."""
+        return np.concatenate([[0], np.cumsum(self.counts)]).astype(np.int64)
+
+    def __len__(self) -> int:
+        return int(self.before[-1])
 
     @cached_property
     def firsts(self) -> IntArray:
-        """(S,) the first row of each segment's episode."""
-        return self.episodes.episode_starts[self.episode_of].astype(np.int64)
+        """(E,) each episode's first row."""
+        return self.episodes.episode_starts[self.ids].astype(np.int64)
+
+    @cached_property
+    def ends(self) -> IntArray:
+        """(E,) the row after each episode's last: padded windows stop there."""
+        return self.episodes.episode_ends[self.ids].astype(np.int64)
+
+    def locate(self, index: IntArray) -> tuple[IntArray, IntArray]:
+        """(first row of each window, the position of its episode in ``ids``)."""
+        owner = np.searchsorted(self.before[1:], index, side="right")
+        return self.firsts[owner] + index - self.before[owner], owner
+
+    @cached_property
+    def starts(self) -> IntArray:
+        """(S,) every window's first row: a copy per window, for evaluation's few uses."""
+        return self.locate(np.arange(len(self), dtype=np.int64))[0]
 
     @cached_property
     def rows(self) -> npt.NDArray[np.float32]:
@@ -60,37 +84,30 @@ class Segments:
 
     def gather(self, index: IntArray) -> npt.NDArray[np.float32]:
         """(len(index), H, obs_dim + act_dim) segments."""
-        rows = self.rows
-        offsets = self.starts[index][:, None] + np.arange(self.horizon)[None, :]
-        return rows[np.minimum(offsets, self.ends[index][:, None] - 1)]
+        first, owner = self.locate(np.asarray(index, dtype=np.int64))
+        offsets = first[:, None] + np.arange(self.horizon)[None, :]
+        return self.rows[np.minimum(offsets, self.ends[owner][:, None] - 1)]
 
     def subset(self, episode_ids: IntArray) -> Segments:
-        keep = np.isin(self.episode_of, episode_ids)
-        subset = Segments(self.episodes, self.horizon, self.starts[keep], self.episode_of[keep])
+        keep = np.isin(self.ids, episode_ids)
+        subset = Segments(self.episodes, self.horizon, self.ids[keep], self.counts[keep])
         if "rows" in self.__dict__:  # share the concatenated rows instead of rebuilding them
             subset.__dict__["rows"] = self.rows
         return subset
 
 
 def make_segments(episodes: Episodes, horizon: int, *, pad_end: bool = False) -> Segments:
-    starts, owners = [], []
-    for i, (s, e) in enumerate(zip(episodes.episode_starts, episodes.episode_ends, strict=True)):
-        count = int(e - s) if pad_end else int(e - s) - horizon + 1
-        if count > 0:
-            starts.append(np.arange(s, s + count))
-            owners.append(np.full(count, i))
-    if not starts:
-        longest = int(np.max(episodes.episode_ends - episodes.episode_starts))
+    """With ``pad_end`` a window starts at every step; else only where ``horizon`` rows fit."""
+    lengths = (episodes.episode_ends - episodes.episode_starts).astype(np.int64)
+    counts = lengths if pad_end else lengths - horizon + 1
+    ids = np.flatnonzero(counts > 0).astype(np.int64)
+    if not len(ids):
         raise DataError(
-            f"no episode is as long as the horizon {horizon} (the longest has {longest} steps)",
-            hint=f"choose --set horizon=N with N <= {longest}",
+            f"no episode is as long as the horizon {horizon} (the longest has "
+            f"{int(lengths.max())} steps)",
+            hint=f"choose --set horizon=N with N <= {int(lengths.max())}",
         )
-    return Segments(
-        episodes,
-        horizon,
-        np.concatenate(starts).astype(np.int64),
-        np.concatenate(owners).astype(np.int64),
-    )
+    return Segments(episodes, horizon, ids, counts[ids])
 
 
 def split_episodes(num_episodes: int, val_fraction: float, seed: int) -> tuple[IntArray, IntArray]:

@@ -323,7 +323,7 @@ def _reference(
     ep = view.episodes
     start_episodes = np.searchsorted(ep.episode_starts, start_rows, side="right") - 1
     train = seg.subset(np.setdiff1d(view.train_ids, start_episodes))
-    return train.gather(rng.permutation(len(train.starts))[:20000]), seg.rows.std(axis=0)
+    return train.gather(rng.permutation(len(train))[:20000]), seg.rows.std(axis=0)
 
 
 def _executed_segments(results: list[Rollouts], horizon: int) -> np.ndarray:
@@ -351,14 +351,14 @@ def mode_scores(
     n_modes = len(names) or int(mode.max()) + 1  # bins, one per name
     present = len(np.unique(mode))  # the strategies the data holds: coverage counts these
     if config.starts == "initial":
-        idx = np.flatnonzero(np.isin(seg.starts, ep.episode_starts))
+        idx = seg.before[:-1]  # each episode's first window
     else:
-        idx = np.random.default_rng(config.seed).permutation(len(seg.starts))[:20000]
+        idx = np.random.default_rng(config.seed).permutation(len(seg))[:20000]
     real = seg.gather(idx)
     real_feats = M.displacement_features(
         real[..., : ep.obs_dim], ep.observations.std(axis=0), config.stride
     )
-    predicted = M.knn_predict(real_feats, mode[seg.starts[idx]], feats)
+    predicted = M.knn_predict(real_feats, mode[seg.locate(idx)[0]], feats)
     per_start = predicted.reshape(skills, -1)  # (K, M): the strategy of each plan
     part = Part()
     covered = set()
@@ -477,7 +477,7 @@ def _subtask_of_rollouts(
     ep = view.episodes
     std = ep.observations.std(axis=0)
     seg = make_segments(ep, WINDOW)
-    idx = np.random.default_rng(config.seed).permutation(len(seg.starts))[:20000]
+    idx = np.random.default_rng(config.seed).permutation(len(seg))[:20000]
     real = seg.gather(idx)[..., : ep.obs_dim]
     real_feats = M.displacement_features(real, std, config.stride)
     part = Part()
@@ -491,7 +491,7 @@ def _subtask_of_rollouts(
             part.per_skill.append({"rollout_mode": "none", "rollout_mode_purity": 0.0})
             continue
         feats = M.displacement_features(np.stack(windows), std, config.stride)
-        predicted = M.knn_predict(real_feats, labels.mode[seg.starts[idx]], feats)
+        predicted = M.knn_predict(real_feats, labels.mode[seg.locate(idx)[0]], feats)
         counts = np.bincount(predicted, minlength=len(labels.names) or 1)
         best = int(counts.argmax())
         part.per_skill.append({

@@ -54,11 +54,6 @@ class Normalizer(nn.Module):
         d = x.shape[-1]
         return (x - ((self.low + self.high) / 2)[:d]) / self.units()[:d]
 
-    def normalize_leading_(self, x: torch.Tensor) -> torch.Tensor:
-        """``normalize_leading`` in place, for a tensor the caller owns (no second copy)."""
-        d = x.shape[-1]
-        return x.sub_(((self.low + self.high) / 2)[:d]).div_(self.units()[:d])
-
     def unnormalize(self, x: torch.Tensor) -> torch.Tensor:
         """Raw values; a feature the data holds constant comes out as that constant: its
         unit is 0.5, so a model's small error there would be a raw drift the data never

@@ -84,7 +84,7 @@ def assign(
 
 def _features(batches: SegmentBatches, obs_dim: int) -> npt.NDArray[np.float64]:
     out = []
-    for part in torch.arange(len(batches), device=batches.starts.device).split(4096):
+    for part in torch.arange(len(batches), device=batches.device).split(4096):
         out.append(displacement_features(batches.take(part), obs_dim))
     return torch.cat(out).double().cpu().numpy()
 
@@ -129,7 +129,7 @@ class ImitationObjective:
 
     def step(self, t: int) -> dict[str, float]:
         batches, labels = self.train
-        idx = torch.randint(0, len(batches), (self.batch_size,), device=batches.starts.device)
+        idx = torch.randint(0, len(batches), (self.batch_size,), device=batches.device)
         loss = self._loss(batches, labels, idx)
         set_learning_rate(self.optimizer, self.learning_rate, self.lr_schedule, t, self.steps)
         self.optimizer.zero_grad(set_to_none=True)
@@ -142,6 +142,6 @@ class ImitationObjective:
             return {}
         batches, labels = self.val
         n = min(len(batches), 1024)
-        idx = torch.linspace(0, len(batches) - 1, n).long().to(batches.starts.device)
+        idx = torch.linspace(0, len(batches) - 1, n).long().to(batches.device)
         with torch.no_grad():
             return {"val/imitation": float(self._loss(batches, labels, idx))}

@@ -48,6 +48,7 @@ from didi_cli.data.windows import make_segments
 from didi_cli.errors import UsageError
 from didi_cli.models.diffusion import DiffusionPrior
 from didi_cli.models.nets import unet_problem
+from didi_cli.models.normalizer import Normalizer
 from didi_cli.models.skills import (
     Discriminator,
     InverseDynamics,
@@ -86,7 +87,7 @@ from didi_cli.train.loop import (
     set_learning_rate,
     train,
 )
-from didi_cli.train.prior import SegmentBatches
+from didi_cli.train.prior import SegmentBatches, locate
 
 # which prior each method distils (None: the prior's dataset and normaliser only)
 PRIOR_MODEL: dict[str, str | None] = {
@@ -99,6 +100,36 @@ PRIOR_MODEL: dict[str, str | None] = {
 }
 
 
+class StatePool:
+    """Start states by number, each normalised as it is drawn from spans of the
+    observation rows: no copy of every state (at 10M transitions the normalised copy of
+    every training observation was 0.7 GB). Indexed like a tensor of states."""
+
+    def __init__(
+        self,
+        observations: np.ndarray,
+        firsts: np.ndarray,
+        counts: np.ndarray,
+        normalizer: Normalizer,
+        device: torch.device,
+    ) -> None:
+        self.observations = torch.as_tensor(observations, device=device)  # the data's memory
+        self.firsts = torch.as_tensor(firsts.astype(np.int64), device=device)
+        before = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+        self.before = torch.as_tensor(before, device=device)
+        self.normalizer, self.device = normalizer, device
+
+    def __len__(self) -> int:
+        return int(self.before[-1])
+
+    def __getitem__(self, idx: torch.Tensor) -> torch.Tensor:
+        rows, _ = locate(self.before, self.firsts, idx)
+        return self.normalizer.normalize_leading(self.observations[rows])
+
+
+States = torch.Tensor | StatePool
+
+
 class DIDIObjective:
     def __init__(
         self,
@@ -106,8 +137,8 @@ class DIDIObjective:
         policy: SkillPolicy,
         disc: Discriminator,
         reward: RewardModel | None,
-        starts: torch.Tensor,
-        val_starts: torch.Tensor,
+        starts: States,
+        val_starts: States,
         reward_batches: tuple[SegmentBatches, torch.Tensor] | None,
         config: SkillConfig,
         banks: BankCache | None = None,
@@ -146,25 +177,23 @@ class DIDIObjective:
                 self.val_bank_reward = rate(reward, self.val_bank)
 
     @torch.no_grad()
-    def _sample_bank(
-        self, starts: torch.Tensor, count: int, seed: int
-    ) -> tuple[torch.Tensor, torch.Tensor]:
+    def _sample_bank(self, starts: States, count: int, seed: int) -> Bank:
         """(count start states, (count, S, H, D) prior samples), the same for the same seed,
         so a resumed run regenerates the bank it started with; kept in ``banks`` for the
         next run on this prior."""
         c = self.config
-        if self.banks is None:
-            return self._draw_bank(starts, count, seed)
-        key = self.banks.key(starts, count=count, seed=seed, samples=c.bank_samples,
-                             steps=c.bank_steps, device=starts.device.type)  # fmt: skip
-        return self.banks.fetch(key, lambda: self._draw_bank(starts, count, seed), starts.device)
-
-    def _draw_bank(self, starts: torch.Tensor, count: int, seed: int) -> Bank:
-        c = self.config
-        with torch.random.fork_rng(devices=[starts.device] if starts.is_cuda else []):
+        with torch.random.fork_rng(devices=[starts.device] if starts.device.type == "cuda" else []):
             torch.manual_seed(seed)
-            chosen = starts[torch.randperm(starts.shape[0], device=starts.device)[:count]]
-            repeated = chosen.repeat_interleave(c.bank_samples, dim=0)
+            chosen = starts[torch.randperm(len(starts), device=starts.device)[:count]]
+        if self.banks is None:
+            return chosen, self._draw_bank(chosen, seed)
+        key = self.banks.key(chosen, count=count, seed=seed, samples=c.bank_samples,
+                             steps=c.bank_steps, device=starts.device.type)  # fmt: skip
+        return self.banks.fetch(key, lambda: (chosen, self._draw_bank(chosen, seed)), starts.device)
+
+    def _draw_bank(self, chosen: torch.Tensor, seed: int) -> torch.Tensor:
+        c = self.config
+        repeated = chosen.repeat_interleave(c.bank_samples, dim=0)
         with phase("prior samples", len(repeated), unit="samples") as advance:
             # chunks spread over the ranks of a distributed run, each under its own seed:
             # the same bank for any number of processes
@@ -175,7 +204,7 @@ class DIDIObjective:
                 chunk=1024,
                 advance=advance,
             )
-        return chosen, flat.reshape(len(chosen), c.bank_samples, *flat.shape[1:])
+        return flat.reshape(len(chosen), c.bank_samples, *flat.shape[1:])
 
     def modules(self) -> dict[str, torch.nn.Module]:
         mods: dict[str, torch.nn.Module] = {"policy": self.policy, "discriminator": self.disc}
@@ -190,16 +219,14 @@ class DIDIObjective:
         }
         return opts
 
-    def _batch(
-        self, starts: torch.Tensor, size: int
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def _batch(self, starts: States, size: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         k, dev = self.config.skills, starts.device
         if self._matched:  # every skill at each state, rows grouped by state
             count = -(-size // k)
-            idx = torch.randint(0, starts.shape[0], (count,), device=dev).repeat_interleave(k)
+            idx = torch.randint(0, len(starts), (count,), device=dev).repeat_interleave(k)
             z = torch.arange(k, device=dev).repeat(count)
         else:
-            idx = torch.randint(0, starts.shape[0], (size,), device=dev)
+            idx = torch.randint(0, len(starts), (size,), device=dev)
             z = torch.randint(0, k, (size,), device=dev)
         return starts[idx], z, idx
 
@@ -379,21 +406,31 @@ def match(cost: torch.Tensor) -> torch.Tensor:
 
 
 def _start_states(
-    view: DatasetView, ids: np.ndarray, starts: str, early_fraction: float = 0.0, horizon: int = 1
-) -> np.ndarray:
+    view: DatasetView,
+    ids: np.ndarray,
+    starts: str,
+    normalizer: Normalizer,
+    device: torch.device,
+    early_fraction: float = 0.0,
+    horizon: int = 1,
+) -> StatePool:
+    """The states skills start from: each episode's first (``initial``), or every state
+    of the episodes with the first ``horizon`` of each drawn ``early_fraction`` of the
+    time (``any``)."""
     episodes = view.episodes
-    first = episodes.episode_starts[ids]
+    first = episodes.episode_starts[ids].astype(np.int64)
+    lengths = (episodes.episode_ends[ids] - first).astype(np.int64)
     if starts == "initial":
-        return episodes.observations[first]
-    ends = episodes.episode_ends[ids]
-    rows = np.concatenate([np.arange(a, b) for a, b in zip(first, ends, strict=True)])
+        return StatePool(episodes.observations, first, np.ones_like(first), normalizer, device)
+    firsts, counts = [first], [lengths]
     if early_fraction > 0:
-        early = np.concatenate(
-            [np.arange(a, min(a + horizon, b)) for a, b in zip(first, ends, strict=True)]
-        )
-        copies = round(early_fraction * len(rows) / ((1 - early_fraction) * len(early)))
-        rows = np.concatenate([rows, np.tile(early, max(copies, 1))])
-    return episodes.observations[rows]
+        early = np.minimum(lengths, horizon)
+        copies = round(early_fraction * lengths.sum() / ((1 - early_fraction) * early.sum()))
+        firsts += [first] * max(copies, 1)
+        counts += [early] * max(copies, 1)
+    return StatePool(
+        episodes.observations, np.concatenate(firsts), np.concatenate(counts), normalizer, device
+    )
 
 
 def train_skills(
@@ -635,21 +672,18 @@ def _didi_objective(
         else None
     )
 
-    def norm_states(raw: np.ndarray) -> torch.Tensor:
-        # raw is _start_states' own copy: normalised in place rather than copied again
-        return policy.normalizer.normalize_leading_(torch.as_tensor(raw, device=dev))
-
     val_ids = view.val_ids if len(view.val_ids) else view.train_ids
-    early = (config.early_fraction, horizon)
-    starts = norm_states(_start_states(view, view.train_ids, config.starts, *early))
-    val_starts = norm_states(_start_states(view, val_ids, config.starts, *early))
+    pool = (config.starts, policy.normalizer, dev, config.early_fraction, horizon)
+    starts = _start_states(view, view.train_ids, *pool)
+    val_starts = _start_states(view, val_ids, *pool)
     reward_batches = None
     if reward is not None:
         segments = make_segments(view.episodes, horizon).subset(view.train_ids)
         batches = SegmentBatches(segments, policy.normalizer, dev)
-        rewards = view.episodes.rewards[
-            segments.starts[:, None] + np.arange(horizon)[None, :]
-        ].mean(axis=1)
+        # each window's mean step reward from running sums (no index of every window's rows)
+        summed = np.concatenate([[0.0], np.cumsum(view.episodes.rewards, dtype=np.float64)])
+        first = segments.starts
+        rewards = ((summed[first + horizon] - summed[first]) / horizon).astype(np.float32)
         reward_batches = (batches, torch.as_tensor(rewards, device=dev))
     return DIDIObjective(
         prior, policy, disc, reward, starts, val_starts, reward_batches, config, banks

@@ -17,7 +17,7 @@ from didi_cli.errors import UsageError
 from didi_cli.models.normalizer import Normalizer
 from didi_cli.models.skills import InverseDynamics, RewardModel
 from didi_cli.progress import phase
-from didi_cli.train.prior import SegmentBatches
+from didi_cli.train.prior import SegmentBatches, locate
 
 BATCH = 256
 RATE = 1e-3
@@ -26,18 +26,21 @@ RATE = 1e-3
 def fit(
     module: nn.Module,
     loss: Callable[[torch.Tensor], torch.Tensor],
-    rows: torch.Tensor,
+    rows: torch.Tensor | int,
     steps: int,
     generator: torch.Generator,
     description: str,
 ) -> None:
     """``steps`` Adam steps on ``loss`` of batches drawn from ``rows`` (training-row
-    indices) with ``generator``, then freezes ``module``."""
+    indices, or a count: the numbers below it) with ``generator``, then freezes
+    ``module``."""
     opt = torch.optim.Adam(module.parameters(), lr=RATE)
+    device = next(module.parameters()).device
+    count = rows if isinstance(rows, int) else len(rows)
     with phase(description, steps, unit="steps") as advance:
         for step in range(steps):
-            pick = rows[torch.randint(0, len(rows), (BATCH,), generator=generator).to(rows.device)]
-            value = loss(pick)
+            pick = torch.randint(0, count, (BATCH,), generator=generator).to(device)
+            value = loss(pick if isinstance(rows, int) else rows[pick])
             opt.zero_grad(set_to_none=True)
             value.backward()
             opt.step()
@@ -104,34 +107,37 @@ def fit_inverse_dynamics(
     def actions(t: torch.Tensor) -> torch.Tensor:
         return normalizer.normalize(rows[t])[:, d:]
 
-    def pairs(ids: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
-        """(rows t, rows k steps on or the episode's last row): near its end an episode's
-        actions head for where it ends."""
-        first, last = episodes.episode_starts[ids], episodes.episode_ends[ids] - 1
-        spans = [np.arange(a, b) for a, b in zip(first, last, strict=True)]
-        t = np.concatenate([*spans, np.zeros(0, np.int64)])
-        later = np.minimum(t + k, np.repeat(last, last - first))
-        return torch.as_tensor(t, device=dev), torch.as_tensor(later, device=dev)
+    def pairs(ids: np.ndarray) -> tuple[int, Callable[[torch.Tensor], torch.Tensor]]:
+        """(how many transitions, their rows t and k steps on by number): every row but
+        each episode's last, numbered episode by episode, as ``Segments`` numbers windows
+        (no index of every pair); near its end an episode's actions head for where it
+        ends, so the later row stops at the episode's last."""
+        first = episodes.episode_starts[ids].astype(np.int64)
+        last = episodes.episode_ends[ids].astype(np.int64) - 1
+        before = torch.as_tensor(np.concatenate([[0], np.cumsum(last - first)]), device=dev)
+        firsts, lasts = torch.as_tensor(first, device=dev), torch.as_tensor(last, device=dev)
 
-    (train_t, train_l), (val_t, val_l) = pairs(view.train_ids), pairs(view.val_ids)
-    if len(train_t) == 0:
+        def rows_of(i: torch.Tensor) -> torch.Tensor:
+            t, owner = locate(before, firsts, i)
+            return torch.stack([t, torch.minimum(t + k, lasts[owner])])
+
+        return int(before[-1]), rows_of
+
+    def loss(rows_of: Callable[[torch.Tensor], torch.Tensor], i: torch.Tensor) -> torch.Tensor:
+        t, later = rows_of(i)
+        return F.mse_loss(idm(states(t), states(later)), actions(t))
+
+    (n_train, train_rows), (n_val, val_rows) = pairs(view.train_ids), pairs(view.val_ids)
+    if n_train == 0:
         raise UsageError(
             "no training episode has two steps to learn an action from",
             hint="--set act_by=plan to execute the plan's own actions",
         )
-    if len(val_t) == 0:
-        val_t, val_l = train_t, train_l
-    later_of = torch.zeros(len(rows), dtype=torch.long, device=dev)
-    later_of[train_t] = train_l
+    if n_val == 0:
+        n_val, val_rows = n_train, train_rows
     gen = torch.Generator(device="cpu").manual_seed(seed + 11)
-    fit(
-        idm,
-        lambda t: F.mse_loss(idm(states(t), states(later_of[t])), actions(t)),
-        train_t,
-        steps,
-        gen,
-        "inverse dynamics",
-    )
+    fit(idm, lambda i: loss(train_rows, i), n_train, steps, gen, "inverse dynamics")
     with torch.no_grad():
+        val_t, val_l = val_rows(torch.arange(n_val, device=dev))
         pred = idm(states(val_t), states(val_l))
     return {"inverse_dynamics/heldout_r2": r_squared(pred, actions(val_t))}

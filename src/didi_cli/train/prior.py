@@ -34,38 +34,56 @@ def ema_update(ema: torch.nn.Module, model: torch.nn.Module, decay: float) -> No
         e.mul_(decay).add_(p.detach(), alpha=1 - decay)
 
 
+def locate(
+    before: torch.Tensor, firsts: torch.Tensor, idx: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Items numbered span by span (span j holds rows firsts[j], firsts[j] + 1, ... and
+    items before[j] to before[j + 1] - 1): (each item's row, its span). The torch twin of
+    ``Segments.locate``."""
+    owner = torch.searchsorted(before[1:], idx, right=True)
+    return firsts[owner] + idx - before[owner], owner
+
+
 class SegmentBatches:
-    """Normalised segments on the device, drawn by index arithmetic (no copies per batch)."""
+    """Normalised segments on the device, drawn by index arithmetic (no copies per batch):
+    a window's number finds its episode by a search over the per-episode running counts
+    (``Segments.locate``), so nothing on the device grows with the number of windows."""
 
     def __init__(self, segments: Segments, normalizer: Normalizer, device: torch.device) -> None:
         # the raw rows (on the CPU the data's own memory), each batch normalised as drawn:
         # a normalised copy of every row would double what training holds
         self.rows = torch.as_tensor(segments.rows, device=device)
         self.normalizer = normalizer.to(device)
-        self.starts = torch.as_tensor(segments.starts, device=device)
-        self.ends = torch.as_tensor(segments.ends, device=device)  # padded segments stop here
+        self.device = device
+        self.before = torch.as_tensor(segments.before, device=device)
         self.firsts = torch.as_tensor(segments.firsts, device=device)
+        self.ends = torch.as_tensor(segments.ends, device=device)  # padded segments stop here
         self.offsets = torch.arange(segments.horizon, device=device)
 
     def __len__(self) -> int:
-        return int(self.starts.shape[0])
+        return int(self.before[-1])
 
     def sample(self, batch_size: int) -> torch.Tensor:
-        idx = torch.randint(0, len(self), (batch_size,), device=self.starts.device)
+        idx = torch.randint(0, len(self), (batch_size,), device=self.device)
         return self.take(idx)
 
+    def _locate(self, idx: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return locate(self.before, self.firsts, idx)
+
     def take(self, idx: torch.Tensor) -> torch.Tensor:
-        rows = self.starts[idx][:, None] + self.offsets[None, :]
+        first, owner = self._locate(idx)
+        rows = first[:, None] + self.offsets[None, :]
         return self.normalizer.normalize(
-            self.rows[torch.minimum(rows, self.ends[idx][:, None] - 1)]
+            self.rows[torch.minimum(rows, self.ends[owner][:, None] - 1)]
         )
 
     def past(self, idx: torch.Tensor, steps: int) -> torch.Tensor:
         """(B, steps, D): the ``steps`` rows before each segment's first, oldest first; at
         an episode's start, its first row stands in for the rows before it."""
-        back = torch.arange(steps, 0, -1, device=self.starts.device)
-        rows = self.starts[idx][:, None] - back[None, :]
-        return self.normalizer.normalize(self.rows[torch.maximum(rows, self.firsts[idx][:, None])])
+        first, owner = self._locate(idx)
+        back = torch.arange(steps, 0, -1, device=self.device)
+        rows = torch.maximum(first[:, None] - back[None, :], self.firsts[owner][:, None])
+        return self.normalizer.normalize(self.rows[rows])
 
 
 class PriorObjective:
@@ -100,7 +118,7 @@ class PriorObjective:
             return {}
         # The same segments and noise every time, without disturbing the training RNG
         # (the device's included: manual_seed reseeds the GPUs too).
-        device = self.val_batches.starts.device
+        device = self.val_batches.device
         with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
             torch.manual_seed(1234)
             n = min(len(self.val_batches), 1024)
@@ -132,7 +150,7 @@ def train_prior(
         view = open_dataset(dataset, config.val_fraction, config.seed)
         segments = make_segments(view.episodes, config.horizon)
         train_segments = segments.subset(view.train_ids)
-        if not len(train_segments.starts):
+        if not len(train_segments):
             raise DataError(
                 f"no training episode of {dataset.ref} is as long as the horizon {config.horizon}",
                 hint="choose a shorter horizon, or val_fraction=0",
@@ -154,7 +172,7 @@ def train_prior(
                 model,
                 SegmentBatches(train_segments, model.normalizer, dev),
                 SegmentBatches(val_segments, model.normalizer, dev)
-                if val_segments and len(val_segments.starts)
+                if val_segments and len(val_segments)
                 else None,
                 config.model_copy(update={"batch_size": rows}),
             )
@@ -188,7 +206,7 @@ def train_prior(
                 config=run_config,
                 parents=[dataset.as_parent("dataset")],
                 metrics=metrics,
-                info={"env": view.env_id, "train_segments": len(train_segments.starts)},
+                info={"env": view.env_id, "train_segments": len(train_segments)},
             )
 
 
