@@ -21,6 +21,7 @@ from didi_cli.train.prior import SegmentBatches, locate
 
 BATCH = 256
 RATE = 1e-3
+HELD_OUT = 65536  # transitions the inverse dynamics' R^2 is measured on, at most
 
 
 def fit(
@@ -91,7 +92,7 @@ def fit_inverse_dynamics(
     idm: InverseDynamics, view: DatasetView, normalizer: Normalizer, steps: int, seed: int
 ) -> dict[str, float]:
     """Fits a_t from (s_t, s_{t+k}) on the training episodes' transitions; its R^2 is on
-    the held-out episodes' (the normalised actions)."""
+    the held-out episodes' (the normalised actions; at most ``HELD_OUT`` of them)."""
     dev = next(idm.parameters()).device
     episodes, k = view.episodes, idm.lookahead
     raw = episodes.rows
@@ -137,7 +138,13 @@ def fit_inverse_dynamics(
         n_val, val_rows = n_train, train_rows
     gen = torch.Generator(device="cpu").manual_seed(seed + 11)
     fit(idm, lambda i: loss(train_rows, i), n_train, steps, gen, "inverse dynamics")
+    # at most HELD_OUT held-out transitions, spread evenly, in parts: one pass over every
+    # one held GBs of activations at 10M transitions, and the R^2 needs no more
+    held = torch.linspace(0, n_val - 1, min(n_val, HELD_OUT), dtype=torch.float64).long().to(dev)
+    pred, truth = [], []
     with torch.no_grad():
-        val_t, val_l = val_rows(torch.arange(n_val, device=dev))
-        pred = idm(states(val_t), states(val_l))
-    return {"inverse_dynamics/heldout_r2": r_squared(pred, actions(val_t))}
+        for part in held.split(8192):
+            t, later = val_rows(part)
+            pred.append(idm(states(t), states(later)))
+            truth.append(actions(t))
+    return {"inverse_dynamics/heldout_r2": r_squared(torch.cat(pred), torch.cat(truth))}
