@@ -26,8 +26,7 @@ class Segments:
 
     Held as one (episode, count) pair per episode, never as an index of every window:
     window i lies in the episode whose running count passes i (``locate``), so the index
-    costs the episodes, not the transitions (at 10M transitions, a per-window index of
-    starts, ends and owners was 0.7 GB).
+    grows with the episodes, not the transitions (results/scale.md).
     """
 
     episodes: Episodes

@@ -102,8 +102,8 @@ PRIOR_MODEL: dict[str, str | None] = {
 
 class StatePool:
     """Start states by number, each normalised as it is drawn from spans of the
-    observation rows: no copy of every state (at 10M transitions the normalised copy of
-    every training observation was 0.7 GB). Indexed like a tensor of states."""
+    observation rows: no copy of every state, which was a second copy of the data's
+    observations. Indexed like a tensor of states."""
 
     def __init__(
         self,

@@ -139,7 +139,7 @@ def fit_inverse_dynamics(
     gen = torch.Generator(device="cpu").manual_seed(seed + 11)
     fit(idm, lambda i: loss(train_rows, i), n_train, steps, gen, "inverse dynamics")
     # at most HELD_OUT held-out transitions, spread evenly, in parts: one pass over every
-    # one held GBs of activations at 10M transitions, and the R^2 needs no more
+    # one held activations for millions of rows, and the R^2 needs no more
     held = torch.linspace(0, n_val - 1, min(n_val, HELD_OUT), dtype=torch.float64).long().to(dev)
     pred, truth = [], []
     with torch.no_grad():

@@ -123,7 +123,7 @@ class PriorObjective:
             torch.manual_seed(1234)
             n = min(len(self.val_batches), 1024)
             idx = torch.linspace(0, len(self.val_batches) - 1, n).long().to(device)
-            # in parts (of a size every world size shares, so the noise is the same):
+            # in parts (of a size every world size shares, so the noise is the same): all
             # 1,024 segments at once were train-prior's peak of memory
             parts = idx.split(256)
             loss = sum(float(self.ema.loss(self.val_batches.take(p))) * len(p) for p in parts) / n
