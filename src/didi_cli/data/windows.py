@@ -59,7 +59,7 @@ class Segments:
 
     @cached_property
     def starts(self) -> IntArray:
-        """(S,) every window's first row: a copy per window, for evaluation's few uses."""
+        """(S,) every window's first row: a copy per window, where every window is wanted."""
         return self.locate(np.arange(len(self), dtype=np.int64))[0]
 
     @cached_property

@@ -87,7 +87,7 @@ from didi_cli.train.loop import (
     set_learning_rate,
     train,
 )
-from didi_cli.train.prior import SegmentBatches, locate
+from didi_cli.train.prior import SegmentBatches, Spans
 
 # which prior each method distils (None: the prior's dataset and normaliser only)
 PRIOR_MODEL: dict[str, str | None] = {
@@ -102,28 +102,20 @@ PRIOR_MODEL: dict[str, str | None] = {
 
 class StatePool:
     """Start states by number, each normalised as it is drawn from spans of the
-    observation rows: no copy of every state, which was a second copy of the data's
-    observations. Indexed like a tensor of states."""
+    observation rows (a copy of every state would be a second copy of the data's
+    observations). Indexed like a tensor of states."""
 
     def __init__(
-        self,
-        observations: np.ndarray,
-        firsts: np.ndarray,
-        counts: np.ndarray,
-        normalizer: Normalizer,
-        device: torch.device,
+        self, observations: np.ndarray, spans: Spans, normalizer: Normalizer, device: torch.device
     ) -> None:
         self.observations = torch.as_tensor(observations, device=device)  # the data's memory
-        self.firsts = torch.as_tensor(firsts.astype(np.int64), device=device)
-        before = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
-        self.before = torch.as_tensor(before, device=device)
-        self.normalizer, self.device = normalizer, device
+        self.spans, self.normalizer, self.device = spans, normalizer, device
 
     def __len__(self) -> int:
-        return int(self.before[-1])
+        return len(self.spans)
 
     def __getitem__(self, idx: torch.Tensor) -> torch.Tensor:
-        rows, _ = locate(self.before, self.firsts, idx)
+        rows, _ = self.spans.locate(idx)
         return self.normalizer.normalize_leading(self.observations[rows])
 
 
@@ -420,17 +412,14 @@ def _start_states(
     episodes = view.episodes
     first = episodes.episode_starts[ids].astype(np.int64)
     lengths = (episodes.episode_ends[ids] - first).astype(np.int64)
-    if starts == "initial":
-        return StatePool(episodes.observations, first, np.ones_like(first), normalizer, device)
-    firsts, counts = [first], [lengths]
-    if early_fraction > 0:
+    firsts, counts = [first], [np.ones_like(first) if starts == "initial" else lengths]
+    if starts != "initial" and early_fraction > 0:
         early = np.minimum(lengths, horizon)
         copies = round(early_fraction * lengths.sum() / ((1 - early_fraction) * early.sum()))
         firsts += [first] * max(copies, 1)
         counts += [early] * max(copies, 1)
-    return StatePool(
-        episodes.observations, np.concatenate(firsts), np.concatenate(counts), normalizer, device
-    )
+    spans = Spans(np.concatenate(firsts), np.concatenate(counts), device)
+    return StatePool(episodes.observations, spans, normalizer, device)
 
 
 def train_skills(

@@ -17,7 +17,7 @@ from didi_cli.errors import UsageError
 from didi_cli.models.normalizer import Normalizer
 from didi_cli.models.skills import InverseDynamics, RewardModel
 from didi_cli.progress import phase
-from didi_cli.train.prior import SegmentBatches, locate
+from didi_cli.train.prior import SegmentBatches, Spans
 
 BATCH = 256
 RATE = 1e-3
@@ -27,21 +27,18 @@ HELD_OUT = 65536  # transitions the inverse dynamics' R^2 is measured on, at mos
 def fit(
     module: nn.Module,
     loss: Callable[[torch.Tensor], torch.Tensor],
-    rows: torch.Tensor | int,
+    count: int,
     steps: int,
     generator: torch.Generator,
     description: str,
 ) -> None:
-    """``steps`` Adam steps on ``loss`` of batches drawn from ``rows`` (training-row
-    indices, or a count: the numbers below it) with ``generator``, then freezes
-    ``module``."""
+    """``steps`` Adam steps on ``loss`` of batches of training items numbered below
+    ``count``, drawn with ``generator``, then freezes ``module``."""
     opt = torch.optim.Adam(module.parameters(), lr=RATE)
     device = next(module.parameters()).device
-    count = rows if isinstance(rows, int) else len(rows)
     with phase(description, steps, unit="steps") as advance:
         for step in range(steps):
-            pick = torch.randint(0, count, (BATCH,), generator=generator).to(device)
-            value = loss(pick if isinstance(rows, int) else rows[pick])
+            value = loss(torch.randint(0, count, (BATCH,), generator=generator).to(device))
             opt.zero_grad(set_to_none=True)
             value.backward()
             opt.step()
@@ -69,8 +66,8 @@ def fit_reward(
     val_idx, train_idx = order[:held], order[held:]
     fit(
         reward,
-        lambda pick: F.mse_loss(reward(batches.take(pick)), targets[pick]),
-        train_idx,
+        lambda pick: F.mse_loss(reward(batches.take(train_idx[pick])), targets[train_idx[pick]]),
+        len(train_idx),
         steps,
         gen,
         "reward model",
@@ -115,14 +112,13 @@ def fit_inverse_dynamics(
         ends, so the later row stops at the episode's last."""
         first = episodes.episode_starts[ids].astype(np.int64)
         last = episodes.episode_ends[ids].astype(np.int64) - 1
-        before = torch.as_tensor(np.concatenate([[0], np.cumsum(last - first)]), device=dev)
-        firsts, lasts = torch.as_tensor(first, device=dev), torch.as_tensor(last, device=dev)
+        spans, lasts = Spans(first, last - first, dev), torch.as_tensor(last, device=dev)
 
         def rows_of(i: torch.Tensor) -> torch.Tensor:
-            t, owner = locate(before, firsts, i)
+            t, owner = spans.locate(i)
             return torch.stack([t, torch.minimum(t + k, lasts[owner])])
 
-        return int(before[-1]), rows_of
+        return len(spans), rows_of
 
     def loss(rows_of: Callable[[torch.Tensor], torch.Tensor], i: torch.Tensor) -> torch.Tensor:
         t, later = rows_of(i)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import copy
 from typing import Any
 
+import numpy as np
 import torch
 
 from didi_cli.data.view import DatasetView, open_dataset
@@ -34,20 +35,30 @@ def ema_update(ema: torch.nn.Module, model: torch.nn.Module, decay: float) -> No
         e.mul_(decay).add_(p.detach(), alpha=1 - decay)
 
 
-def locate(
-    before: torch.Tensor, firsts: torch.Tensor, idx: torch.Tensor
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Items numbered span by span (span j holds rows firsts[j], firsts[j] + 1, ... and
-    items before[j] to before[j + 1] - 1): (each item's row, its span). The torch twin of
-    ``Segments.locate``."""
-    owner = torch.searchsorted(before[1:], idx, right=True)
-    return firsts[owner] + idx - before[owner], owner
+class Spans:
+    """Items numbered span by span on the device: span j holds the rows firsts[j],
+    firsts[j] + 1, ... (counts[j] of them). Item i lies in the span whose running count
+    passes i, so the index costs the spans, not the items (the torch twin of
+    ``Segments.locate``)."""
+
+    def __init__(self, firsts: np.ndarray, counts: np.ndarray, device: torch.device) -> None:
+        self.firsts = torch.as_tensor(firsts.astype(np.int64), device=device)
+        before = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+        self.before = torch.as_tensor(before, device=device)
+
+    def __len__(self) -> int:
+        return int(self.before[-1])
+
+    def locate(self, idx: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(each item's row, its span)."""
+        owner = torch.searchsorted(self.before[1:], idx, right=True)
+        return self.firsts[owner] + idx - self.before[owner], owner
 
 
 class SegmentBatches:
     """Normalised segments on the device, drawn by index arithmetic (no copies per batch):
-    a window's number finds its episode by a search over the per-episode running counts
-    (``Segments.locate``), so nothing on the device grows with the number of windows."""
+    windows numbered episode by episode (``Spans``), so nothing on the device grows with
+    the number of windows."""
 
     def __init__(self, segments: Segments, normalizer: Normalizer, device: torch.device) -> None:
         # the raw rows (on the CPU the data's own memory), each batch normalised as drawn:
@@ -55,23 +66,20 @@ class SegmentBatches:
         self.rows = torch.as_tensor(segments.rows, device=device)
         self.normalizer = normalizer.to(device)
         self.device = device
-        self.before = torch.as_tensor(segments.before, device=device)
-        self.firsts = torch.as_tensor(segments.firsts, device=device)
+        self.windows = Spans(segments.firsts, segments.counts, device)
+        self.firsts = self.windows.firsts  # each episode's first row
         self.ends = torch.as_tensor(segments.ends, device=device)  # padded segments stop here
         self.offsets = torch.arange(segments.horizon, device=device)
 
     def __len__(self) -> int:
-        return int(self.before[-1])
+        return len(self.windows)
 
     def sample(self, batch_size: int) -> torch.Tensor:
         idx = torch.randint(0, len(self), (batch_size,), device=self.device)
         return self.take(idx)
 
-    def _locate(self, idx: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        return locate(self.before, self.firsts, idx)
-
     def take(self, idx: torch.Tensor) -> torch.Tensor:
-        first, owner = self._locate(idx)
+        first, owner = self.windows.locate(idx)
         rows = first[:, None] + self.offsets[None, :]
         return self.normalizer.normalize(
             self.rows[torch.minimum(rows, self.ends[owner][:, None] - 1)]
@@ -80,7 +88,7 @@ class SegmentBatches:
     def past(self, idx: torch.Tensor, steps: int) -> torch.Tensor:
         """(B, steps, D): the ``steps`` rows before each segment's first, oldest first; at
         an episode's start, its first row stands in for the rows before it."""
-        first, owner = self._locate(idx)
+        first, owner = self.windows.locate(idx)
         back = torch.arange(steps, 0, -1, device=self.device)
         rows = torch.maximum(first[:, None] - back[None, :], self.firsts[owner][:, None])
         return self.normalizer.normalize(self.rows[rows])
