@@ -348,6 +348,18 @@ def test_batch_smaller_than_the_world_is_piped(monkeypatch: pytest.MonkeyPatch) 
     assert distributed.shard(6) == (2, 2 / 6)
 
 
+def test_a_rank_leaves_at_once_with_its_output_flushed() -> None:
+    code = (
+        "import atexit, os; os.environ['WORLD_SIZE'] = '2'\n"
+        "from didi_cli.train import distributed\n"
+        "atexit.register(print, 'teardown ran')\n"
+        "print('done', end='')\n"
+        "distributed.leave(3)"
+    )
+    ran = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert (ran.returncode, ran.stdout) == (3, "done")  # flushed, and no teardown after it
+
+
 def test_child_arguments() -> None:
     argv = ["train-prior", "--nproc", "2", "--dataset", "-", "--nproc=3", "--json"]
     assert distributed._child_args(argv, {"--dataset": "dataset/x@v1"}) == [
@@ -358,7 +370,4 @@ def test_child_arguments() -> None:
 
 if __name__ == "__main__":
     _rank(*json.loads(sys.argv[1]))
-    # as the CLI's ranks leave (didi_cli.cli._exit): at once, past libtorch's teardown
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(0)
+    distributed.leave(0)  # as the CLI's ranks leave

@@ -102,14 +102,12 @@ def main() -> None:
 
 
 def _exit(code: int) -> NoReturn:
-    """Ends the process with ``code``. A rank of a distributed run, its work done and
-    written, leaves at once: libtorch's teardown at interpreter exit now and then aborted
-    a finished rank (std::terminate, exit -6), which fails the whole torchrun job."""
+    """Ends the process with ``code``; a rank of a distributed run leaves as
+    ``distributed.leave`` says (looked up only where training loaded it: the CLI starts
+    without torch)."""
     module = sys.modules.get("didi_cli.train.distributed")
-    if module is not None and module.launched():
-        sys.stdout.flush()
-        sys.stderr.flush()
-        os._exit(code)
+    if module is not None:
+        module.leave(code)
     sys.exit(code)
 
 

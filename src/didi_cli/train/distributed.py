@@ -105,6 +105,17 @@ def joined(device: torch.device) -> Iterator[World]:
         dist.destroy_process_group()
 
 
+def leave(code: int) -> NoReturn:
+    """Ends the process with ``code``. A rank of a distributed run, its work done and
+    written, leaves at once: libtorch's teardown at interpreter exit now and then aborted
+    a finished rank (std::terminate, exit -6), which fails the whole torchrun job."""
+    if launched():
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    sys.exit(code)
+
+
 def agree(fn: Callable[[], T]) -> T:
     """Runs ``fn`` on rank 0 alone; every rank returns its (picklable) result, or raises
     what it raised (``Followed`` on the others, with its exit code)."""
