@@ -141,6 +141,7 @@ def measure(
     part: str, name: str, shape: Shape, args: argparse.Namespace, device: torch.device
 ) -> dict[str, Any]:
     from didi_cli.train import distributed
+    from didi_cli.train.loop import metric_values
 
     w = distributed.world()
     full = shape.prior_batch if part == "prior" else shape.skills_batch
@@ -166,7 +167,9 @@ def measure(
 
     def step(t: int) -> None:
         metrics = objective.step(t)
-        distributed.reduce_metrics(metrics, share)  # as the loop does after every step
+        # as the loop reads them: every step on the host, every 25th (log_every) on a GPU
+        if device.type == "cpu" or (t + 1) % 25 == 0:
+            distributed.reduce_metrics(metric_values(metrics), share)
 
     for t in range(args.warmup):
         step(t)

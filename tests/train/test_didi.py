@@ -12,7 +12,8 @@ import torch
 from didi_cli.models.diffusion import DiffusionPrior, PriorConfig
 from didi_cli.models.skills import Discriminator, RewardModel, SkillPolicy
 from didi_cli.skills.config import SkillConfig
-from didi_cli.train.didi import DIDIObjective, match, medoids, skills_alike
+from didi_cli.train import didi
+from didi_cli.train.didi import DIDIObjective, draw_distinct, match, medoids, skills_alike
 
 OBS, ACT, H = 5, 2, 8
 
@@ -50,6 +51,27 @@ def test_nearest_sample_bank_is_drawn_once_per_seed_from_the_given_starts(
     assert first.val_bank is not None and first.val_bank.shape[:2] == (6, 3)
     # samples differ: the bank holds several behaviours per state, not one repeated
     assert (first.bank[:, 0] - first.bank[:, 1]).abs().max() > 1e-3
+
+
+@pytest.mark.parametrize("n", [5, 30, 10_000])
+def test_bank_states_are_distinct_draws_from_the_whole_pool(
+    n: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(didi, "PERMUTED", 20)  # pools above 20 drawn without a permutation
+    torch.manual_seed(0)
+    picked = draw_distinct(n, 16, torch.device("cpu"))
+    assert len(picked) == min(n, 16) and len(picked.unique()) == len(picked)
+    assert picked.min() >= 0 and picked.max() < n
+    torch.manual_seed(0)
+    torch.testing.assert_close(draw_distinct(n, 16, torch.device("cpu")), picked)  # seeded
+    torch.manual_seed(1)
+    many = torch.cat([draw_distinct(n, 16, torch.device("cpu")) for _ in range(200)])
+    # no part of the pool favoured: every state drawn, near equally often
+    counts = torch.bincount(many, minlength=n).float()
+    if n <= 30:
+        assert (counts > 0).all() and counts.max() / counts.min() < 2.5
+    else:
+        assert abs(many.float().mean().item() / n - 0.5) < 0.03
 
 
 def test_nearest_sample_target_is_the_closest_bank_sample() -> None:

@@ -83,6 +83,57 @@ def test_a_nan_loss_stops_the_run_and_keeps_the_last_good_checkpoint(tmp_path: P
     assert not (directory / "checkpoint.tmp").exists()
 
 
+class _TensorMetrics(TinyObjective):
+    """Metrics as 0-d tensors not yet read, as the real objectives return them; NaN from
+    step ``at`` (1-based)."""
+
+    def __init__(self, at: int = 10**9) -> None:
+        super().__init__()
+        self.at = at
+
+    def step(self, t: int) -> dict[str, float | torch.Tensor]:  # type: ignore[override]
+        loss = torch.tensor(super().step(t)["loss"])
+        return {"loss": loss * float("nan") if t + 1 >= self.at else loss}
+
+
+def test_metrics_off_the_host_are_read_only_where_they_are_logged_or_kept(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import didi_cli.train.loop as loop
+
+    read_at: list[int] = []
+    values = loop.metric_values
+
+    def counted(metrics: loop.Metrics) -> dict[str, float]:
+        read_at.append(len(read_at))
+        return values(metrics)
+
+    monkeypatch.setattr(loop, "_on_host", lambda metrics: False)  # as on a GPU
+    monkeypatch.setattr(loop, "metric_values", counted)
+    directory = tmp_path / ".runs" / "prior-x"
+    with hold_run(directory):
+        train(_TensorMetrics(), directory=directory, config={}, steps=12, checkpoint_every=5,
+              val_every=4, resume=False, fresh=False, log_every=3)  # fmt: skip
+    # logged 3, 6, 9, 12; validated 4, 8, 12; checkpointed 5, 10: read at 8 steps of 12
+    assert len(read_at) == 8
+    assert [r[0] for r in read_metrics(directory / "metrics.csv") if r[1] == "loss"] == [
+        3, 6, 9, 12
+    ]  # fmt: skip
+    # found at the next step that reads them, before any checkpoint holds it
+    directory = tmp_path / ".runs" / "prior-y"
+    with hold_run(directory), pytest.raises(Diverged, match="diverged at step 8: loss is nan"):
+        train(_TensorMetrics(at=7), directory=directory, config={}, steps=12,
+              checkpoint_every=5, val_every=4, resume=False, fresh=False, log_every=3)  # fmt: skip
+    assert torch.load(directory / "checkpoint.pt", weights_only=True)["step"] == 5
+
+
+def test_tensor_metrics_on_the_host_are_read_every_step(tmp_path: Path) -> None:
+    directory = tmp_path / ".runs" / "prior-x"
+    with hold_run(directory), pytest.raises(Diverged, match="diverged at step 7: loss is nan"):
+        train(_TensorMetrics(at=7), directory=directory, config={}, steps=10,
+              checkpoint_every=5, val_every=100, resume=False, fresh=False)  # fmt: skip
+
+
 def test_resume_without_a_checkpoint_starts_the_run(tmp_path: Path) -> None:
     """A run killed before its first checkpoint: a script that always passes --resume
     (a requeued cluster job) trains it from the start."""

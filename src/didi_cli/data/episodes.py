@@ -33,7 +33,9 @@ class Episodes:
     """Flat transitions.
 
     observations: (N, obs_dim) float32; actions: (N, act_dim) float32;
-    rewards: (N,) float32; terminals, timeouts: (N,) bool.
+    rewards: (N,) float32 (NaN throughout, read-only and no memory, where the reader was
+    told not to read them: ``read_episodes(..., rewards=False)``); terminals, timeouts:
+    (N,) bool.
     """
 
     observations: FloatArray
@@ -150,8 +152,9 @@ def _as_2d(array: np.ndarray) -> FloatArray:
     return array.reshape(array.shape[0], -1).astype(np.float32, copy=False)
 
 
-def validate(episodes: Episodes, *, source: str) -> None:
-    """Raises DataError naming the first problem: shapes, lengths, NaN/inf, empty data."""
+def validate(episodes: Episodes, *, source: str, rewards: bool = True) -> None:
+    """Raises DataError naming the first problem: shapes, lengths, NaN/inf, empty data
+    (rewards=False: the rewards were not read, their values are not checked)."""
     n = episodes.observations.shape[0]
     if n == 0:
         raise DataError(
@@ -170,7 +173,7 @@ def validate(episodes: Episodes, *, source: str) -> None:
                 f"{source}: '{key}' has {length} rows but 'observations' has {n}",
                 hint="every array needs one row per transition",
             )
-    for key in ("observations", "actions", "rewards"):
+    for key in ("observations", "actions", "rewards")[: 3 if rewards else 2]:
         values = getattr(episodes, key)
         for start in range(0, n, BLOCK):  # blockwise: a mask of the whole is a copy's worth
             bad = ~np.isfinite(values[start : start + BLOCK])
@@ -303,7 +306,10 @@ def _unreadable(source: str, name: str, exc: BaseException) -> DataError:
     )
 
 
-BLOCK = 1 << 20  # rows read (and checked) at a time: the only temporary of a whole read
+# rows read (and checked) at a time: the only temporary of a whole read. Small, so the
+# temporaries are reused rather than left behind in the heap (1 << 20 left 30 MB there
+# at 10M transitions: results/scale.md)
+BLOCK = 1 << 16
 
 
 def _read_rows(f: Any, source: str) -> tuple[FloatArray, int]:
@@ -373,8 +379,9 @@ def _check_allocated(item: Any, *, name: str, source: str) -> None:
         )
 
 
-def read_episodes(path: Path) -> Episodes:
-    """Reads and validates the canonical arrays. Never reads 'infos/'."""
+def read_episodes(path: Path, *, rewards: bool = True) -> Episodes:
+    """Reads and validates the canonical arrays. Never reads 'infos/'. rewards=False leaves
+    the rewards unread (NaN, no memory: what trains a prior never reads them)."""
     with open_h5(path) as f:
         missing = [k for k in CANONICAL_KEYS if k not in f]
         if missing:
@@ -383,16 +390,22 @@ def read_episodes(path: Path) -> Episodes:
                 hint=f"a didi dataset file holds {', '.join(CANONICAL_KEYS)}",
             )
         rows, d = _read_rows(f, str(path))
-        arrays = {k: read_h5_array(f, k, source=str(path)) for k in CANONICAL_KEYS[2:]}
+        keys = [k for k in CANONICAL_KEYS[2:] if rewards or k != "rewards"]
+        arrays = {k: read_h5_array(f, k, source=str(path)) for k in keys}
+    reward = (
+        np.asarray(arrays["rewards"], dtype=np.float32).reshape(-1)
+        if rewards
+        else np.broadcast_to(np.float32(np.nan), (rows.shape[0],))
+    )
     episodes = Episodes(
         observations=rows[:, :d],
         actions=rows[:, d:],
         rows=rows,
-        rewards=np.asarray(arrays["rewards"], dtype=np.float32).reshape(-1),
+        rewards=reward,
         terminals=np.asarray(arrays["terminals"], dtype=bool).reshape(-1),
         timeouts=np.asarray(arrays["timeouts"], dtype=bool).reshape(-1),
     )
-    validate(episodes, source=str(path))
+    validate(episodes, source=str(path), rewards=rewards)
     return episodes
 
 

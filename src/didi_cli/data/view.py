@@ -34,14 +34,17 @@ class DatasetView:
         return str(env) if env else None
 
 
-def open_dataset(artifact: Artifact, val_fraction: float, seed: int) -> DatasetView:
-    """The dataset's episodes, split; refuses a split that leaves training the smaller part."""
+def open_dataset(
+    artifact: Artifact, val_fraction: float, seed: int, *, rewards: bool = True
+) -> DatasetView:
+    """The dataset's episodes, split; refuses a split that leaves training the smaller part.
+    rewards=False leaves the rewards unread (``read_episodes``)."""
     if artifact.manifest.kind != "dataset":
         raise UsageError(
             f"{artifact.ref} is a {artifact.manifest.kind}, not a dataset",
             hint="pass --dataset dataset/NAME",
         )
-    episodes = read_episodes(artifact.file(DATA_FILE))
+    episodes = read_episodes(artifact.file(DATA_FILE), rewards=rewards)
     train_ids, val_ids = split_episodes(episodes.num_episodes, val_fraction, seed)
     if len(train_ids) < len(val_ids):
         raise UsageError(

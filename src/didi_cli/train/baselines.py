@@ -15,7 +15,7 @@ import torch
 import torch.nn.functional as F
 
 from didi_cli.models.skills import MixturePolicy, SkillPolicy, displacement_features
-from didi_cli.train.loop import set_learning_rate
+from didi_cli.train.loop import Metrics, set_learning_rate
 from didi_cli.train.prior import SegmentBatches
 
 
@@ -127,7 +127,7 @@ class ImitationObjective:
         z = F.one_hot(labels[idx].to(segment.device), self.policy.num_skills).float()
         return F.mse_loss(self.policy(state, z, past), segment)
 
-    def step(self, t: int) -> dict[str, float]:
+    def step(self, t: int) -> Metrics:
         batches, labels = self.train
         idx = torch.randint(0, len(batches), (self.batch_size,), device=batches.device)
         loss = self._loss(batches, labels, idx)
@@ -135,7 +135,7 @@ class ImitationObjective:
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         self.optimizer.step()
-        return {"loss/imitation": float(loss.detach())}
+        return {"loss/imitation": loss.detach()}
 
     def validate(self) -> dict[str, float]:
         if self.val is None:

@@ -78,6 +78,7 @@ from didi_cli.train.baselines import ImitationObjective, assign, segment_cluster
 from didi_cli.train.frozen import fit_inverse_dynamics, fit_reward, rate
 from didi_cli.train.loggers import require as require_logger
 from didi_cli.train.loop import (
+    Metrics,
     hold_run_once,
     publish,
     published_already,
@@ -120,6 +121,28 @@ class StatePool:
 
 
 States = torch.Tensor | StatePool
+
+PERMUTED = 1 << 20  # pools up to this many states are permuted whole (8 bytes a state)
+
+
+def draw_distinct(n: int, count: int, device: torch.device) -> torch.Tensor:
+    """min(count, n) distinct numbers below n in random order, from the global stream.
+
+    Up to ``PERMUTED`` a permutation of all n; past it, numbers drawn with replacement
+    and repeats dropped, which holds memory of the count, not of n (a permutation of a
+    10M-state pool took 80 MB, train-skills' largest step in memory).
+    """
+    if n <= PERMUTED or count >= n:
+        return torch.randperm(n, device=device)[:count]
+    picked = torch.empty(0, dtype=torch.long, device=device)
+    while len(picked) < count:  # a pass or two: repeats are rare when count << n
+        drawn = torch.cat([picked, torch.randint(n, (2 * count,), device=device)])
+        values, inverse = torch.unique(drawn, return_inverse=True)
+        order = torch.arange(len(drawn), device=device)
+        first = torch.full((len(values),), len(drawn), device=device)
+        first = first.scatter_reduce(0, inverse, order, reduce="amin")
+        picked = drawn[first.sort().values]  # each number once, in the order first drawn
+    return picked[:count]
 
 
 class DIDIObjective:
@@ -176,7 +199,7 @@ class DIDIObjective:
         c = self.config
         with torch.random.fork_rng(devices=[starts.device] if starts.device.type == "cuda" else []):
             torch.manual_seed(seed)
-            chosen = starts[torch.randperm(len(starts), device=starts.device)[:count]]
+            chosen = starts[draw_distinct(len(starts), count, starts.device)]
         if self.banks is None:
             return chosen, self._draw_bank(chosen, seed)
         key = self.banks.key(chosen, count=count, seed=seed, samples=c.bank_samples,
@@ -307,7 +330,7 @@ class DIDIObjective:
             parts["objective/reward"] = r
         return total, parts, segment
 
-    def step(self, t: int) -> dict[str, float]:
+    def step(self, t: int) -> Metrics:
         c = self.config
         state, z, idx = self._batch(self.starts, c.batch_size)
         bank = self.bank[idx] if self.bank is not None else None
@@ -323,8 +346,8 @@ class DIDIObjective:
         self.disc_opt.zero_grad(set_to_none=True)
         disc_loss.backward()
         self.disc_opt.step()
-        out = {k: float(v.detach()) for k, v in parts.items()}
-        out["loss/discriminator"] = float(disc_loss.detach())
+        out: Metrics = {k: v.detach() for k, v in parts.items()}
+        out["loss/discriminator"] = disc_loss.detach()
         return out
 
     @torch.no_grad()
@@ -485,7 +508,7 @@ def train_skills(
     pc = prior_record(prior_artifact.manifest.config)
     dataset = store.resolve(pc.dataset)
     with distributed.joined(dev):
-        view = open_dataset(dataset, pc.val_fraction, pc.seed)
+        view = open_dataset(dataset, pc.val_fraction, pc.seed, rewards=config.reward_weight > 0)
         # under torchrun: each rank draws its rows of every global batch
         rows, share = distributed.shard(config.batch_size)
         with hold_run_once(directory):  # from before the bank is sampled to the publish

@@ -14,7 +14,11 @@ directory is removed, is recognised as finished instead of being published twice
 ``--resume`` of a run that was published returns its artifact.
 
 A step whose metrics are NaN or infinite stops the run before anything is checkpointed
-or published: the last good checkpoint stays.
+or published: the last good checkpoint stays. A step's metrics may be tensors on the
+training device: the loop reads them (a wait for the device) at every step where they live
+on the host, and on an accelerator only where it logs, validates, checkpoints or ends, so
+the device is never made to wait between those (a divergence is then found at the next of
+those steps, still before any checkpoint holds it).
 
 Under torchrun (``didi_cli.train.distributed``) every rank runs this loop on its own
 share of each global batch, with the gradients averaged before every optimiser step;
@@ -62,13 +66,30 @@ METRICS = "metrics.csv"
 RUN_FILE = "run.json"
 
 
+Metrics = dict[str, float | torch.Tensor]  # a step's: numbers, or 0-d tensors not yet read
+
+
 class Objective(Protocol):
     """What a method gives the loop."""
 
     def modules(self) -> dict[str, nn.Module]: ...
     def optimizers(self) -> dict[str, torch.optim.Optimizer]: ...
-    def step(self, t: int) -> dict[str, float]: ...
+    def step(self, t: int) -> Metrics: ...
     def validate(self) -> dict[str, float]: ...
+
+
+def metric_values(metrics: Metrics) -> dict[str, float]:
+    """The numbers of a step's metrics: one read of the device for all of them."""
+    tensors = {k: v for k, v in metrics.items() if isinstance(v, torch.Tensor)}
+    read: dict[str, float] = {}
+    if tensors:
+        stacked = torch.stack([v.detach().float().reshape(()) for v in tensors.values()])
+        read = dict(zip(tensors, stacked.tolist(), strict=True))
+    return {k: read[k] if k in read else float(v) for k, v in metrics.items()}
+
+
+def _on_host(metrics: Metrics) -> bool:
+    return all(not isinstance(v, torch.Tensor) or v.device.type == "cpu" for v in metrics.values())
 
 
 class Interrupted(DidiError):
@@ -320,15 +341,22 @@ def _steps(
                     if asked and w.size == 1:
                         stopped = True
                         break
-                    metrics = objective.step(step)
-                    # the ranks stop together: at the step where any of them was asked
-                    metrics, stop = distributed.reduce_metrics(metrics, share, stop=bool(asked))
-                    _check_finite(metrics, step + 1, ckpt_path, handle)
+                    pending = objective.step(step)
                     step += 1
-                    final.update(metrics)
-                    if step % log_every == 0 or step == steps:
-                        log(metrics)
-                    if step % val_every == 0 or step == steps:
+                    logged = step % log_every == 0 or step == steps
+                    validated = step % val_every == 0 or step == steps
+                    saved = step % checkpoint_every == 0 and step < steps
+                    stop = False
+                    if logged or validated or saved or _on_host(pending):
+                        # the ranks stop together: at the step where any of them was asked
+                        metrics, stop = distributed.reduce_metrics(
+                            metric_values(pending), share, stop=bool(asked)
+                        )
+                        _check_finite(metrics, step, ckpt_path, handle)
+                        final.update(metrics)
+                        if logged:
+                            log(metrics)
+                    if validated:
                         _set_mode(objective, train=False)
                         with torch.no_grad():
                             val = objective.validate()
@@ -337,7 +365,7 @@ def _steps(
                         _check_finite(val, step, ckpt_path, handle)
                         final.update(val)
                         log(val)
-                    if step % checkpoint_every == 0 and step < steps:
+                    if saved:
                         save()
                     advance(step, final)
                     if stop and w.size > 1 and step < steps:

@@ -19,6 +19,7 @@ from didi_cli.store import Artifact, Store, check_name
 from didi_cli.train import distributed
 from didi_cli.train.loggers import require as require_logger
 from didi_cli.train.loop import (
+    Metrics,
     hold_run_once,
     publish,
     published_already,
@@ -113,13 +114,13 @@ class PriorObjective:
     def optimizers(self) -> dict[str, torch.optim.Optimizer]:
         return {"model": self.optimizer}
 
-    def step(self, t: int) -> dict[str, float]:
+    def step(self, t: int) -> Metrics:
         loss = self.model.loss(self.train_batches.sample(self.config.batch_size))
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         self.optimizer.step()
         ema_update(self.ema, self.model, self.config.ema_decay)
-        return {"loss/prior": loss.item()}
+        return {"loss/prior": loss.detach()}
 
     def validate(self) -> dict[str, float]:
         if self.val_batches is None:
@@ -158,7 +159,8 @@ def train_prior(
     require_logger(logger)
     dev = resolve_device(device)
     with distributed.joined(dev):
-        view = open_dataset(dataset, config.val_fraction, config.seed)
+        # a prior reads no rewards: they stay on disk (4 bytes a transition)
+        view = open_dataset(dataset, config.val_fraction, config.seed, rewards=False)
         segments = make_segments(view.episodes, config.horizon)
         train_segments = segments.subset(view.train_ids)
         if not len(train_segments):
