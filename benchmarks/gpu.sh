@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # didi's speed on one machine, what a GPU check runs (sized for under 5 minutes on one GPU):
 # prior and skills training steps/s at didi's default shapes and the authors', in one
-# process and data-parallel over every visible GPU; Skills.act latency at batch 1 and 64;
-# the Diffuser planner against act. Every number is wall clock.
+# process and data-parallel over every visible GPU, in one process at float32 and bf16 and
+# with torch.compile at the authors' shapes; Skills.act latency at batch 1 and 64; the
+# Diffuser planner against act. Every number is wall clock.
 #
 #   benchmarks/gpu.sh                 # on the GPUs (CUDA build of torch)
 #   benchmarks/gpu.sh --cpu           # shrunk for a CPU: few steps, batches / 4, 2 gloo ranks
@@ -55,19 +56,29 @@ if [[ $mode == gpu ]]; then
   device=cuda
   ranks=$gpus
   train=(--steps 200 --warmup 20)
+  precisions=(fp32 bf16)
   act=(--calls 300 --warmup 50)
   plan=(--act-calls 300 --plan-calls 10)
 else
   device=cpu
   ranks=2 # gloo; one torch thread each, like the single process
   train=(--steps 10 --warmup 3 --batch-scale 0.25 --bank-states 128)
+  precisions=(fp32) # bf16 on a CPU without bf16 units only runs slower
   act=(--calls 50 --warmup 5)
   plan=(--act-calls 50 --plan-calls 2 --plans 16 --steps 10)
 fi
 
 # everything is shown and kept; the summary reads the JSON lines back
-section "training, one process ($device, 1 torch thread)"
-"$py" benchmarks/train_speed.py --device "$device" "${train[@]}" | tee -a "$lines"
+section "training, one process ($device, 1 torch thread, ${precisions[*]})"
+"$py" benchmarks/train_speed.py --device "$device" "${train[@]}" --precision "${precisions[@]}" \
+  | tee -a "$lines"
+
+if [[ $mode == gpu ]]; then
+  # compiling takes a minute or so per objective: the authors' shapes, the default precision
+  section "training, torch.compile (authors' shapes, $device)"
+  "$py" benchmarks/train_speed.py --device "$device" "${train[@]}" --shapes authors \
+    --compile on | tee -a "$lines"
+fi
 
 if [[ $ranks -ge 2 ]]; then
   section "training, data-parallel over $ranks processes ($device, 1 torch thread each)"

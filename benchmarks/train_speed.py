@@ -84,12 +84,17 @@ def synthetic_segments(shape: Shape, episodes: int = 64, length: int = 256) -> S
     return make_segments(data, shape.horizon)
 
 
-def build_prior_objective(shape: Shape, batch: int, device: torch.device) -> PriorObjective:
+def build_prior_objective(
+    shape: Shape, batch: int, device: torch.device, precision: str = "auto", compile: bool = False
+) -> PriorObjective:
     from didi_cli.models.diffusion import DiffusionPrior, PriorConfig
     from didi_cli.models.normalizer import Normalizer
     from didi_cli.train.prior import PriorObjective, SegmentBatches
 
-    config = PriorConfig(horizon=shape.horizon, dim_mults=shape.dim_mults, batch_size=batch)
+    config = PriorConfig.model_validate({
+        "horizon": shape.horizon, "dim_mults": shape.dim_mults, "batch_size": batch,
+        "precision": precision, "compile": compile,
+    })  # fmt: skip
     segments = synthetic_segments(shape)
     model = DiffusionPrior(shape.obs_dim, shape.act_dim, config)
     model.normalizer.load_state_dict(Normalizer.fit(segments.rows).state_dict())
@@ -99,7 +104,12 @@ def build_prior_objective(shape: Shape, batch: int, device: torch.device) -> Pri
 
 
 def build_skills_objective(
-    shape: Shape, batch: int, device: torch.device, bank_states: int
+    shape: Shape,
+    batch: int,
+    device: torch.device,
+    bank_states: int,
+    precision: str = "auto",
+    compile: bool = False,
 ) -> DIDIObjective:
     """DIDI at its defaults (nearest-sample target, no reward) over an untrained prior.
     The bank is drawn for real but with one DDIM step: the step indexes it the same way
@@ -112,9 +122,10 @@ def build_skills_objective(
     prior_config = PriorConfig(horizon=shape.horizon, dim_mults=shape.dim_mults)
     prior = DiffusionPrior(shape.obs_dim, shape.act_dim, prior_config).to(device)
     prior.eval().requires_grad_(False)
-    c = SkillConfig(
-        dim_mults=shape.dim_mults, batch_size=batch, bank_states=bank_states, bank_steps=1
-    )
+    c = SkillConfig.model_validate({
+        "dim_mults": shape.dim_mults, "batch_size": batch, "bank_states": bank_states,
+        "bank_steps": 1, "precision": precision, "compile": compile,
+    })  # fmt: skip
     policy = SkillPolicy(
         shape.obs_dim, shape.act_dim, num_skills=c.skills, horizon=shape.horizon,
         channels=c.channels, dim_mults=c.dim_mults, residual=c.policy_residual,
@@ -138,10 +149,16 @@ def sync(device: torch.device) -> None:
 
 
 def measure(
-    part: str, name: str, shape: Shape, args: argparse.Namespace, device: torch.device
+    part: str,
+    name: str,
+    shape: Shape,
+    args: argparse.Namespace,
+    device: torch.device,
+    precision: str = "auto",
+    compile: bool = False,
 ) -> dict[str, Any]:
     from didi_cli.train import distributed
-    from didi_cli.train.loop import metric_values
+    from didi_cli.train.loop import metric_values, uses_bf16
 
     w = distributed.world()
     full = shape.prior_batch if part == "prior" else shape.skills_batch
@@ -150,9 +167,11 @@ def measure(
     torch.manual_seed(0)
     objective: PriorObjective | DIDIObjective
     if part == "prior":
-        objective = build_prior_objective(shape, rows, device)
+        objective = build_prior_objective(shape, rows, device, precision, compile)
     else:
-        objective = build_skills_objective(shape, rows, device, args.bank_states)
+        objective = build_skills_objective(
+            shape, rows, device, args.bank_states, precision, compile
+        )
     modules = list(objective.modules().values())
     for m in modules:
         m.train()
@@ -174,11 +193,12 @@ def measure(
     for t in range(args.warmup):
         step(t)
     sync(device)
-    began = time.perf_counter()
+    began, cpu = time.perf_counter(), time.process_time()
     for t in range(args.warmup, args.warmup + args.steps):
         step(t)
     sync(device)
     wall = max(distributed.all_gather(time.perf_counter() - began))  # the slowest rank
+    cpu = time.process_time() - cpu
     for h in hooks:
         h.remove()
     out: dict[str, Any] = {
@@ -200,6 +220,11 @@ def measure(
         "steps_per_s": round(args.steps / wall, 3),
         "samples_per_s": round(args.steps * batch / wall, 1),
         "clock": "wall",
+        # this process's CPU time per step: on a shared CPU, the steady clock to compare
+        "cpu_s_per_step": round(cpu / args.steps, 4),
+        "precision": precision,
+        "bf16": uses_bf16(device, precision),
+        "compiled": compile,
     }
     if device.type == "cuda":
         out["peak_mem_mb"] = round(torch.cuda.max_memory_allocated(device) / 2**20, 1)
@@ -212,13 +237,15 @@ def table(rows: list[dict[str, Any]]) -> str:
     train = [r for r in rows if r.get("bench") == "train"]
     if train:
         lines.append("training (wall clock; batch = the global batch, split over procs)")
-        head = ("part", "shapes", "batch", "procs", "thr/proc", "steps", "steps/s", "samples/s")
-        lines.append("  {:<7} {:<8} {:>6} {:>5} {:>8} {:>5} {:>9} {:>10}".format(*head))
+        head = ("part", "shapes", "batch", "procs", "thr/proc", "steps", "steps/s", "samples/s",
+                "bf16", "compiled")  # fmt: skip
+        lines.append("  {:<7} {:<8} {:>6} {:>5} {:>8} {:>5} {:>9} {:>10} {:>5} {:>8}".format(*head))
         for r in train:
             lines.append(
                 f"  {r['part']:<7} {r['shapes']:<8} {r['batch']:>6} {r['procs']:>5} "
                 f"{r['threads_per_proc']:>8} {r['steps']:>5} {r['steps_per_s']:>9.2f} "
-                f"{r['samples_per_s']:>10.1f}"
+                f"{r['samples_per_s']:>10.1f} {'yes' if r.get('bf16') else 'no':>5} "
+                f"{'yes' if r.get('compiled') else 'no':>8}"
             )
         devices = sorted({r["device"] for r in train})
         lines.append(f"  device: {', '.join(devices)}")
@@ -268,6 +295,11 @@ def main() -> None:
     parser.add_argument("--bank-states", type=int, default=2048, help="skills: bank size")
     parser.add_argument("--device", default="auto", help="cpu, cuda or auto")
     parser.add_argument("--threads", type=int, default=1, help="torch threads per process")
+    parser.add_argument("--precision", nargs="+", default=["auto"],
+                        choices=["auto", "fp32", "bf16"],
+                        help="each one measured (auto: bf16 on GPUs with it)")  # fmt: skip
+    parser.add_argument("--compile", nargs="+", default=["off"], choices=["off", "on"],
+                        help="torch.compile off, on, or both (measured side by side)")  # fmt: skip
     parser.add_argument("--summary", type=Path, nargs="+", help="print the table of these")
     args = parser.parse_args()
     if args.summary:
@@ -282,10 +314,13 @@ def main() -> None:
         rows = []
         for part in args.parts:
             for name in args.shapes:
-                row = measure(part, name, shapes()[name], args, device)
-                rows.append(row)
-                if w.main:
-                    print(json.dumps(row), flush=True)
+                for precision in args.precision:
+                    for compiled in args.compile:
+                        row = measure(part, name, shapes()[name], args, device, precision,
+                                      compiled == "on")  # fmt: skip
+                        rows.append(row)
+                        if w.main:
+                            print(json.dumps(row), flush=True)
         if w.main:
             print(table(rows))  # readers of the JSON take the lines that start with "{"
 

@@ -11,13 +11,18 @@ import json
 import tomllib
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, Literal, TypeVar
 
 from pydantic import BaseModel, ConfigDict, ValidationError
 
 from didi_cli.errors import UsageError
 
 M = TypeVar("M", bound=BaseModel)
+
+# the training forward passes' precision (``train.loop.autocast``)
+Precision = Literal["auto", "fp32", "bf16"]
+PRECISION_HELP = "forward passes in training: auto (bf16 on GPUs with it), fp32 or bf16"
+COMPILE_HELP = "training networks through torch.compile (results/scale.md: when it pays)"
 
 
 class Config(BaseModel):

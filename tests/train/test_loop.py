@@ -226,3 +226,40 @@ def test_a_stop_signal_checkpoints_whole_steps_and_resumes_to_the_same_weights(
     resumed = run(cut, 6, resume=True)
     assert torch.equal(resumed.net.weight, whole.net.weight)
     assert signal.getsignal(sig) == before  # the handler it found is put back
+
+
+def test_bf16_runs_the_forward_passes_in_bfloat16_and_keeps_the_weights_in_float32() -> None:
+    from didi_cli.train.loop import autocast, uses_bf16
+
+    cpu = torch.device("cpu")
+    assert not uses_bf16(cpu, "auto")  # auto: float32 on a CPU
+    assert uses_bf16(cpu, "bf16") and not uses_bf16(cpu, "fp32")
+    torch.manual_seed(0)
+    net = torch.nn.Sequential(torch.nn.Conv1d(3, 8, 3, padding=1), torch.nn.GroupNorm(2, 8))
+    x = torch.randn(4, 3, 16)
+    with autocast(cpu, "bf16"):
+        conv = net[0](x)
+        loss = net(x).float().pow(2).mean()
+    assert conv.dtype == torch.bfloat16
+    loss.backward()
+    assert all(p.dtype == torch.float32 and p.grad is not None for p in net.parameters())
+    with autocast(cpu, "auto"):
+        assert net[0](x).dtype == torch.float32
+
+
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")  # torch's own, while it compiles
+def test_a_compiled_forward_computes_what_the_module_does_with_the_same_weights() -> None:
+    from didi_cli.train.loop import compile_forward
+
+    torch.manual_seed(0)
+    plain = torch.nn.Sequential(torch.nn.Linear(3, 8), torch.nn.Mish(), torch.nn.Linear(8, 1))
+    compiled = torch.nn.Sequential(torch.nn.Linear(3, 8), torch.nn.Mish(), torch.nn.Linear(8, 1))
+    compiled.load_state_dict(plain.state_dict())
+    compile_forward(compiled)
+    assert compiled.state_dict().keys() == plain.state_dict().keys()  # saved as before
+    x = torch.randn(5, 3)
+    for net in (plain, compiled):
+        net(x).pow(2).sum().backward()
+    torch.testing.assert_close(compiled(x), plain(x))
+    for a, b in zip(compiled.parameters(), plain.parameters(), strict=True):
+        torch.testing.assert_close(a.grad, b.grad)

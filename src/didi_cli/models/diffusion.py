@@ -22,7 +22,7 @@ import torch
 from pydantic import Field, model_validator
 from torch import nn
 
-from didi_cli.config import Config
+from didi_cli.config import COMPILE_HELP, PRECISION_HELP, Config, Precision
 from didi_cli.models.nets import SinusoidalEmbedding, TemporalUNet, unet_problem
 from didi_cli.models.normalizer import Normalizer
 
@@ -64,6 +64,8 @@ class PriorConfig(Config):
     )
     val_every: int = Field(default=500, gt=0, description="steps between validations")
     checkpoint_every: int = Field(default=500, gt=0, description="steps between checkpoints")
+    precision: Precision = Field(default="auto", description=PRECISION_HELP)
+    compile: bool = Field(default=False, description=COMPILE_HELP)
     sample_steps: int = Field(
         default=20, gt=0, description="DDIM steps per sample (at most diffusion_steps)"
     )

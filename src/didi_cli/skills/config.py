@@ -14,7 +14,7 @@ from typing import Any, ClassVar, Literal
 
 from pydantic import Field, model_validator
 
-from didi_cli.config import Config
+from didi_cli.config import COMPILE_HELP, PRECISION_HELP, Config, Precision
 from didi_cli.models.diffusion import PriorConfig
 from didi_cli.models.nets import unet_problem
 from didi_cli.models.skills import DiscFeature
@@ -159,6 +159,8 @@ class SkillConfig(Config):
     steps: int = Field(default=1500, gt=0, description="training steps")
     val_every: int = Field(default=250, gt=0, description="steps between validations")
     checkpoint_every: int = Field(default=250, gt=0, description="steps between checkpoints")
+    precision: Precision = Field(default="auto", description=PRECISION_HELP)
+    compile: bool = Field(default=False, description=COMPILE_HELP)
     guide: str | None = Field(
         default=None, description="diffuser: the DIDI skills artifact whose skills it plans for"
     )

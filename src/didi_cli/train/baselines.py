@@ -14,8 +14,9 @@ import numpy.typing as npt
 import torch
 import torch.nn.functional as F
 
+from didi_cli.config import Precision
 from didi_cli.models.skills import MixturePolicy, SkillPolicy, displacement_features
-from didi_cli.train.loop import Metrics, set_learning_rate
+from didi_cli.train.loop import Metrics, autocast, compile_forward, set_learning_rate
 from didi_cli.train.prior import SegmentBatches
 
 
@@ -104,10 +105,15 @@ class ImitationObjective:
         learning_rate: float,
         lr_schedule: str,
         steps: int,
+        precision: Precision = "fp32",
+        compile: bool = False,
     ) -> None:
         self.policy, self.train, self.val, self.batch_size = policy, train, val, batch_size
         self.optimizer = torch.optim.Adam(policy.parameters(), lr=learning_rate)
         self.learning_rate, self.lr_schedule, self.steps = learning_rate, lr_schedule, steps
+        self.precision = precision
+        if compile:
+            compile_forward(policy.net)
 
     def modules(self) -> dict[str, torch.nn.Module]:
         return {"policy": self.policy}
@@ -130,7 +136,8 @@ class ImitationObjective:
     def step(self, t: int) -> Metrics:
         batches, labels = self.train
         idx = torch.randint(0, len(batches), (self.batch_size,), device=batches.device)
-        loss = self._loss(batches, labels, idx)
+        with autocast(batches.device, self.precision):
+            loss = self._loss(batches, labels, idx)
         set_learning_rate(self.optimizer, self.learning_rate, self.lr_schedule, t, self.steps)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()

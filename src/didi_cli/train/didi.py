@@ -79,6 +79,8 @@ from didi_cli.train.frozen import fit_inverse_dynamics, fit_reward, rate
 from didi_cli.train.loggers import require as require_logger
 from didi_cli.train.loop import (
     Metrics,
+    autocast,
+    compile_forward,
     hold_run_once,
     publish,
     published_already,
@@ -177,6 +179,8 @@ class DIDIObjective:
                 self.bank = medoids(self.bank, config.skills)
                 self.val_bank = medoids(self.val_bank, config.skills)
         self.starts, self.val_starts = starts, val_starts
+        if config.compile:  # after the bank: the prior's sampling is not compiled
+            compile_forward(policy.net)
         self.policy_opt = torch.optim.Adam(policy.parameters(), lr=config.learning_rate)
         self.disc_opt = torch.optim.Adam(disc.parameters(), lr=config.disc_learning_rate)
         self.reward_fit: dict[str, float] = {}
@@ -336,13 +340,15 @@ class DIDIObjective:
         bank = self.bank[idx] if self.bank is not None else None
         rated = self.bank_reward[idx] if self.bank_reward is not None else None
         ramp = min(1.0, (t + 1) / c.prior_warmup) if c.prior_warmup > 0 else 1.0
-        total, parts, segment = self._losses(state, z, bank, rated, ramp * c.prior_weight)
+        with autocast(state.device, c.precision):
+            total, parts, segment = self._losses(state, z, bank, rated, ramp * c.prior_weight)
         set_learning_rate(self.policy_opt, c.learning_rate, c.lr_schedule, t, c.steps)
         self.policy_opt.zero_grad(set_to_none=True)
         total.backward()
         self.policy_opt.step()
         # the discriminator learns on the policy's (detached, noised) segments
-        disc_loss = F.cross_entropy(self.disc(segment.detach(), noise=c.disc_noise), z)
+        with autocast(state.device, c.precision):
+            disc_loss = F.cross_entropy(self.disc(segment.detach(), noise=c.disc_noise), z)
         self.disc_opt.zero_grad(set_to_none=True)
         disc_loss.backward()
         self.disc_opt.step()
@@ -726,4 +732,6 @@ def _imitation_objective(
         learning_rate=config.learning_rate,
         lr_schedule=config.lr_schedule,
         steps=config.steps,
+        precision=config.precision,
+        compile=config.compile,
     )

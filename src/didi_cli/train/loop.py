@@ -45,7 +45,7 @@ import threading
 import time
 import uuid
 from collections.abc import Iterator
-from contextlib import ExitStack, contextmanager
+from contextlib import AbstractContextManager, ExitStack, contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -53,6 +53,7 @@ from typing import Any, Protocol
 import torch
 from torch import nn
 
+from didi_cli.config import Precision
 from didi_cli.errors import DidiError, ExitCode, StoreError, UsageError
 from didi_cli.models.weights import save_torch
 from didi_cli.progress import phase
@@ -177,6 +178,27 @@ def set_learning_rate(
     rate = base if schedule == "constant" else base * 0.5 * (1 + math.cos(math.pi * t / steps))
     for group in optimizer.param_groups:
         group["lr"] = rate
+
+
+def uses_bf16(device: torch.device, precision: Precision) -> bool:
+    """ "auto": bf16 on a GPU with bfloat16 units; float32 elsewhere (a CPU without them,
+    as most have, runs bf16 slower than float32)."""
+    if precision == "auto":
+        return device.type == "cuda" and torch.cuda.is_bf16_supported()
+    return precision == "bf16"
+
+
+def autocast(device: torch.device, precision: Precision) -> AbstractContextManager[Any]:
+    """The training forward passes' precision: under bf16, matrix products and
+    convolutions in bfloat16 and the rest as torch's autocast lists say (on a GPU norms,
+    softmaxes and losses in float32); weights, gradients and optimiser state stay float32."""
+    return torch.autocast(device.type, dtype=torch.bfloat16, enabled=uses_bf16(device, precision))
+
+
+def compile_forward(module: nn.Module) -> None:
+    """Runs ``module``'s forward through ``torch.compile`` (fused kernels, compiled on the
+    first calls of each input shape); its weights and state dict stay as they are."""
+    module.forward = torch.compile(module.forward)
 
 
 def seed_everything(seed: int) -> None:

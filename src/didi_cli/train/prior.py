@@ -11,7 +11,7 @@ import torch
 from didi_cli.data.view import DatasetView, open_dataset
 from didi_cli.data.windows import Segments, make_segments
 from didi_cli.errors import DataError
-from didi_cli.models.diffusion import PriorConfig
+from didi_cli.models.diffusion import DiffusionPrior, PriorConfig
 from didi_cli.models.normalizer import Normalizer
 from didi_cli.skills.config import PriorRecord
 from didi_cli.skills.load import MODEL_FILE, Prior, build_prior
@@ -20,6 +20,8 @@ from didi_cli.train import distributed
 from didi_cli.train.loggers import require as require_logger
 from didi_cli.train.loop import (
     Metrics,
+    autocast,
+    compile_forward,
     hold_run_once,
     publish,
     published_already,
@@ -107,6 +109,10 @@ class PriorObjective:
         self.ema = copy.deepcopy(model).requires_grad_(False)
         self.train_batches, self.val_batches = train_batches, val_batches
         self.optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
+        if config.compile:  # the trained networks; the moving average is only validated
+            nets = ("denoiser",) if isinstance(model, DiffusionPrior) else ("encoder", "decoder")
+            for net in nets:
+                compile_forward(model.get_submodule(net))
 
     def modules(self) -> dict[str, torch.nn.Module]:
         return {"model": self.model, "ema": self.ema}
@@ -115,7 +121,9 @@ class PriorObjective:
         return {"model": self.optimizer}
 
     def step(self, t: int) -> Metrics:
-        loss = self.model.loss(self.train_batches.sample(self.config.batch_size))
+        batch = self.train_batches.sample(self.config.batch_size)
+        with autocast(self.train_batches.device, self.config.precision):
+            loss = self.model.loss(batch)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         self.optimizer.step()
