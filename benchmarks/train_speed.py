@@ -33,6 +33,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
+from torch.utils.flop_counter import FlopCounterMode
 
 if TYPE_CHECKING:  # didi is imported inside the functions, after the thread count is set
     from didi_cli.data.windows import Segments
@@ -192,9 +193,11 @@ def measure(
 
     for t in range(args.warmup):
         step(t)
+    with FlopCounterMode(display=False) as flops:  # one more untimed step, counted
+        step(args.warmup)
     sync(device)
     began, cpu = time.perf_counter(), time.process_time()
-    for t in range(args.warmup, args.warmup + args.steps):
+    for t in range(args.warmup + 1, args.warmup + 1 + args.steps):
         step(t)
     sync(device)
     wall = max(distributed.all_gather(time.perf_counter() - began))  # the slowest rank
@@ -222,6 +225,9 @@ def measure(
         "clock": "wall",
         # this process's CPU time per step: on a shared CPU, the steady clock to compare
         "cpu_s_per_step": round(cpu / args.steps, 4),
+        # matrix products and convolutions only (torch's count), this rank's share
+        "gflop_per_step": round(flops.get_total_flops() / 1e9, 2),
+        "gflop_per_cpu_s": round(flops.get_total_flops() * args.steps / max(cpu, 1e-9) / 1e9, 1),
         "precision": precision,
         "bf16": uses_bf16(device, precision),
         "compiled": compile,
