@@ -3,9 +3,9 @@
     python benchmarks/mish.py                 # the default prior and skills (Push shapes)
     python benchmarks/mish.py --shapes authors --repeats 5
 
-Untrained networks of benchmarks/train_speed.py's shapes; the same networks run once with
-didi's ``Mish`` and once with its modules swapped for ``nn.Mish``, alternately, in one
-process on one thread, timed in process CPU time (the machine may be shared). Prints one
+Untrained networks of benchmarks/train_speed.py's shapes; each runs as didi builds it and
+as a copy with every Mish module torch's ``nn.Mish``, alternately, in one process on one
+thread, timed in process CPU time (the machine may be shared). Prints one
 JSON line per part: CPU seconds per call with each, their ratio, and the largest
 difference between the two outputs.
 """
@@ -16,6 +16,7 @@ import argparse
 import json
 import time
 from collections.abc import Callable
+from copy import deepcopy
 
 import torch
 from torch import nn
@@ -23,13 +24,14 @@ from torch import nn
 from train_speed import shapes  # beside this file
 
 
-def swap(module: nn.Module, make: Callable[[], nn.Module]) -> None:
-    """Every Mish module of ``module`` replaced by ``make()`` (in place)."""
-    for name, child in module.named_children():
-        if type(child).__name__ == "Mish":
-            setattr(module, name, make())
-        else:
-            swap(child, make)
+def with_torch_mish(module: nn.Module) -> nn.Module:
+    """A copy of ``module`` with every Mish module torch's."""
+    copy = deepcopy(module)
+    for parent in copy.modules():
+        for name, child in parent.named_children():
+            if type(child).__name__ == "Mish":
+                setattr(parent, name, nn.Mish())
+    return copy
 
 
 def timed(fn: Callable[[], torch.Tensor], repeats: int) -> tuple[float, torch.Tensor]:
@@ -49,7 +51,6 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)
     from didi_cli.models.diffusion import DiffusionPrior, PriorConfig
-    from didi_cli.models.nets import Mish
     from didi_cli.models.skills import SkillPolicy
 
     shape = shapes()[args.shapes]
@@ -60,17 +61,23 @@ def main() -> None:
                          channels=32, dim_mults=shape.dim_mults).eval()  # fmt: skip
     states = torch.rand(args.states, shape.obs_dim) * 2 - 1
     z = torch.eye(4)[torch.arange(args.states) % 4]
-    parts: dict[str, tuple[nn.Module, Callable[[], torch.Tensor]]] = {
-        "bank (prior.sample)": (prior, lambda: prior.sample(states, args.steps)),
-        "act, batch 1 (policy forward)": (policy, lambda: policy(states[:1], z[:1])),
+    plain_prior, plain_policy = with_torch_mish(prior), with_torch_mish(policy)
+    parts: dict[str, dict[str, Callable[[], torch.Tensor]]] = {
+        "bank (prior.sample)": {
+            "didi": lambda: prior.sample(states, args.steps),
+            "torch": lambda: plain_prior.sample(states, args.steps),  # type: ignore[operator]
+        },
+        "act, batch 1 (policy forward)": {
+            "didi": lambda: policy(states[:1], z[:1]),
+            "torch": lambda: plain_policy(states[:1], z[:1]),
+        },
     }
     with torch.no_grad():
-        for part, (net, call) in parts.items():
+        for part, calls in parts.items():
             seconds: dict[str, list[float]] = {"didi": [], "torch": []}
             outputs: dict[str, torch.Tensor] = {}
             for _ in range(args.repeats):  # alternately, so a load change hits both
-                for kind, make in (("didi", Mish), ("torch", nn.Mish)):
-                    swap(net, make)
+                for kind, call in calls.items():
                     torch.manual_seed(1)
                     s, outputs[kind] = timed(call, 3 if part.startswith("act") else 1)
                     seconds[kind].append(s)

@@ -23,7 +23,7 @@ from pydantic import Field, model_validator
 from torch import nn
 
 from didi_cli.config import COMPILE_HELP, PRECISION_HELP, Config, Precision
-from didi_cli.models.nets import Mish, SinusoidalEmbedding, TemporalUNet, unet_problem
+from didi_cli.models.nets import SinusoidalEmbedding, TemporalUNet, unet_problem
 from didi_cli.models.normalizer import Normalizer
 
 
@@ -127,7 +127,7 @@ class DiffusionPrior(nn.Module):
         dim = obs_dim + act_dim
         emb = config.channels
         self.time_embedding = nn.Sequential(
-            SinusoidalEmbedding(emb), nn.Linear(emb, emb * 4), Mish(), nn.Linear(emb * 4, emb)
+            SinusoidalEmbedding(emb), nn.Linear(emb, emb * 4), nn.Mish(), nn.Linear(emb * 4, emb)
         )
         self.denoiser = TemporalUNet(
             in_dim=dim,
@@ -138,7 +138,7 @@ class DiffusionPrior(nn.Module):
             dim_mults=config.dim_mults,
         )
         self.state_embedding = (
-            nn.Sequential(nn.Linear(obs_dim, emb * 4), Mish(), nn.Linear(emb * 4, emb))
+            nn.Sequential(nn.Linear(obs_dim, emb * 4), nn.Mish(), nn.Linear(emb * 4, emb))
             if config.condition == "offsets"
             else None
         )

@@ -30,18 +30,19 @@ class SinusoidalEmbedding(nn.Module):
 
 
 class Mish(nn.Module):
-    """x * tanh(softplus(x)), as ``nn.Mish``. Where autograd records, and on small
-    tensors (acting at batch 1), torch's own kernel; elsewhere (the prior's samples, large
-    batches) the same values from one exponential, tanh(softplus(x)) = n / (n + 2) with
-    n = e^x (e^x + 2): 2-3x faster than torch's CPU kernel from about 8,192 elements on,
-    slower below, where its five operations' overhead dominates (benchmarks/mish.py).
-    Above x = 20 the ratio is 1 in float32, so the exponential is of min(x, 20)."""
+    """x * tanh(softplus(x)), as ``nn.Mish``, for the U-Nets' convolution blocks. Where
+    autograd records, and on small tensors (acting at batch 1), torch's own kernel;
+    elsewhere (the prior's samples, large batches) the same values from one exponential,
+    tanh(softplus(x)) = n / (n + 2) with n = e^x (e^x + 2), which is faster than torch's
+    CPU kernel from about 8,192 elements on and slower below, where its operations'
+    overhead dominates (benchmarks/mish.py). Above x = 20 the ratio is 1 in float32, so
+    the exponential is of min(x, 20)."""
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if x.numel() < 8192 or (x.requires_grad and torch.is_grad_enabled()):
             return nn.functional.mish(x)
-        e = x.clamp(max=20.0).exp_()
-        n = e.add(2.0).mul_(e)
+        n = x.clamp(max=20.0).exp_()
+        n.mul_(n + 2.0)  # in place: one temporary at a time beside the output
         return n.div_(n + 2.0).mul_(x)
 
 
@@ -50,7 +51,7 @@ def mlp(in_dim: int, hidden: int, out_dim: int, *, layers: int = 2) -> nn.Sequen
     modules: list[nn.Module] = []
     width = in_dim
     for _ in range(layers):
-        modules += [nn.Linear(width, hidden), Mish()]
+        modules += [nn.Linear(width, hidden), nn.Mish()]
         width = hidden
     modules.append(nn.Linear(width, out_dim))
     return nn.Sequential(*modules)
@@ -76,7 +77,7 @@ class _ResBlock(nn.Module):
         super().__init__()
         self.first = _ConvBlock(cin, cout, kernel)
         self.second = _ConvBlock(cout, cout, kernel)
-        self.cond = nn.Sequential(Mish(), nn.Linear(cond_dim, cout))
+        self.cond = nn.Sequential(nn.Mish(), nn.Linear(cond_dim, cout))
         self.skip: nn.Module = nn.Conv1d(cin, cout, 1) if cin != cout else nn.Identity()
 
     def forward(self, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:

@@ -20,7 +20,7 @@ from typing import Literal
 import torch
 from torch import nn
 
-from didi_cli.models.nets import Mish, TemporalUNet, mlp
+from didi_cli.models.nets import TemporalUNet, mlp
 from didi_cli.models.normalizer import Normalizer
 
 
@@ -46,12 +46,12 @@ class SkillPolicy(nn.Module):
             horizon,
         )
         self.skill_embedding = nn.Sequential(
-            nn.Linear(num_skills, channels * 4), Mish(), nn.Linear(channels * 4, channels)
+            nn.Linear(num_skills, channels * 4), nn.Mish(), nn.Linear(channels * 4, channels)
         )
         self.history_embedding = (
             nn.Sequential(
                 nn.Linear((history - 1) * obs_dim, channels * 4),
-                Mish(),
+                nn.Mish(),
                 nn.Linear(channels * 4, channels),
             )
             if history > 1
