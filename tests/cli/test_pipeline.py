@@ -108,6 +108,18 @@ def test_act_by_plan_executes_the_plans_own_actions(didi: Didi, store: Path, pri
     np.testing.assert_allclose(lib.act(start, skill=0), own, rtol=1e-5, atol=1e-4)
 
 
+def test_bf16_training_runs_and_is_recorded(didi: Didi, store: Path, prior: str) -> None:
+    args = ("train-skills", "--prior", prior, "--steps", "2", "--json", *TINY_SKILLS)
+    trained = didi(*args, "--set", "precision=bf16", "--name", "bf16")
+    assert trained.code == 0, trained.stderr
+    manifest = Store(store).resolve(trained.json()["artifact"]).manifest
+    assert manifest.config["precision"] == "bf16"
+    losses = [v for k, v in trained.json()["metrics"].items() if k.startswith("loss/")]
+    assert losses and all(math.isfinite(v) for v in losses)
+    bad = didi(*args, "--set", "precision=fp16")
+    assert bad.code == 2 and "precision" in bad.stderr
+
+
 @pytest.mark.parametrize(("method", "skills"), [("kmeans-di", 3), ("single", 1)])
 def test_baselines_publish_skills_that_evaluate_like_didi(
     didi: Didi, store: Path, prior: str, method: str, skills: int
