@@ -30,16 +30,18 @@ class SinusoidalEmbedding(nn.Module):
 
 
 class Mish(nn.Module):
-    """x * tanh(softplus(x)), as ``nn.Mish``, for the U-Nets' convolution blocks. Where
-    autograd records, and on small tensors (acting at batch 1), torch's own kernel;
-    elsewhere (the prior's samples, large batches) the same values from one exponential,
-    tanh(softplus(x)) = n / (n + 2) with n = e^x (e^x + 2), which is faster than torch's
-    CPU kernel from about 8,192 elements on and slower below, where its operations'
-    overhead dominates (benchmarks/mish.py). Above x = 20 the ratio is 1 in float32, so
-    the exponential is of min(x, 20)."""
+    """x * tanh(softplus(x)), as ``nn.Mish``, for the U-Nets' convolution blocks. On a CPU
+    where nothing is trained (the prior's samples, large batches) the same values from one
+    exponential, tanh(softplus(x)) = n / (n + 2) with n = e^x (e^x + 2), which beats
+    torch's CPU kernel from about 8,192 elements on (benchmarks/mish.py); torch's own
+    kernel elsewhere: where autograd records (its backward), on small tensors (acting at
+    batch 1, where the five operations' overhead dominates) and on accelerators (one fused
+    kernel there). Above x = 20 the ratio is 1 in float32, so the exponential is of
+    min(x, 20)."""
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if x.numel() < 8192 or (x.requires_grad and torch.is_grad_enabled()):
+        recorded = x.requires_grad and torch.is_grad_enabled()
+        if recorded or x.numel() < 8192 or x.device.type != "cpu":
             return nn.functional.mish(x)
         n = x.clamp(max=20.0).exp_()
         n.mul_(n + 2.0)  # in place: one temporary at a time beside the output

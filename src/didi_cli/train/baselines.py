@@ -105,7 +105,7 @@ class ImitationObjective:
         learning_rate: float,
         lr_schedule: str,
         steps: int,
-        precision: Precision = "fp32",
+        precision: Precision = "auto",
         compile: bool = False,
     ) -> None:
         self.policy, self.train, self.val, self.batch_size = policy, train, val, batch_size

@@ -48,9 +48,10 @@ class Spans:
         self.firsts = torch.as_tensor(firsts.astype(np.int64), device=device)
         before = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
         self.before = torch.as_tensor(before, device=device)
+        self.count = int(before[-1])  # on the host: every step draws below it, no device read
 
     def __len__(self) -> int:
-        return int(self.before[-1])
+        return self.count
 
     def locate(self, idx: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(each item's row, its span)."""
