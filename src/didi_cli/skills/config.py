@@ -132,6 +132,19 @@ class SkillConfig(Config):
     mixture_hidden: int = Field(
         default=512, gt=0, description="single with modes > 1: the mixture MLP's width"
     )
+    horizon: int | None = Field(
+        default=None,
+        gt=1,
+        description="single / kmeans-di: steps of each plan (default: the prior's H, which "
+        "DIDI and the other methods distil)",
+    )
+    ema_decay: float = Field(
+        default=0.0,
+        ge=0.0,
+        lt=1.0,
+        description="single / kmeans-di: decay of the published weights' moving average "
+        "(0: the trained weights)",
+    )
     execute: int = Field(
         default=1, gt=0, description="closed loop: actions of each plan executed before the next"
     )
@@ -190,6 +203,17 @@ class SkillConfig(Config):
             )
         if self.modes > 1 and self.method != "single":
             raise ValueError(f"modes > 1 mixes the imitation of method=single, not {self.method}")
+        # single with a reward is DIDI's objective with one skill (the prior's samples)
+        imitation = self.method == "kmeans-di" or (
+            self.method == "single" and not self.reward_weight
+        )
+        for key, unset in (("ema_decay", 0.0), ("horizon", None)):
+            if getattr(self, key) != unset and not imitation:
+                raise ValueError(
+                    f"{key} is a setting of an imitation (kmeans-di, or single without a "
+                    f"reward), not of {self.method}"
+                    + (" with reward_weight > 0" if self.method == "single" else "")
+                )
         if self.history > 1 and self.method not in ("single", "kmeans-di"):
             raise ValueError(
                 f"history > 1 is read by the imitation methods (single, kmeans-di), "

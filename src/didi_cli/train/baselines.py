@@ -9,6 +9,8 @@ that ``evaluate``, ``load_skills`` and the later commands treat like DIDI's.
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import numpy.typing as npt
 import torch
@@ -17,7 +19,7 @@ import torch.nn.functional as F
 from didi_cli.config import Precision
 from didi_cli.models.skills import MixturePolicy, SkillPolicy, displacement_features
 from didi_cli.train.loop import Metrics, autocast, compile_forward, set_learning_rate
-from didi_cli.train.prior import SegmentBatches
+from didi_cli.train.prior import SegmentBatches, ema_update
 
 
 def kmeans(
@@ -93,7 +95,8 @@ def _features(batches: SegmentBatches, obs_dim: int) -> npt.NDArray[np.float64]:
 class ImitationObjective:
     """pi(s_t, z) regressed onto the dataset segments labelled z (all but row 0's state,
     which is given). A ``MixturePolicy`` (``single`` with modes > 1) is fitted by its
-    mixture's likelihood instead."""
+    mixture's likelihood instead. With ``ema_decay`` > 0 a moving average of the weights
+    is what validates and is published (its decay ramps up from 0, so early steps count)."""
 
     def __init__(
         self,
@@ -107,8 +110,11 @@ class ImitationObjective:
         steps: int,
         precision: Precision = "auto",
         compile: bool = False,
+        ema_decay: float = 0.0,
     ) -> None:
         self.policy, self.train, self.val, self.batch_size = policy, train, val, batch_size
+        self.ema_decay = ema_decay
+        self.ema = copy.deepcopy(policy).requires_grad_(False) if ema_decay > 0 else None
         self.optimizer = torch.optim.Adam(policy.parameters(), lr=learning_rate)
         self.learning_rate, self.lr_schedule, self.steps = learning_rate, lr_schedule, steps
         self.precision = precision
@@ -116,32 +122,40 @@ class ImitationObjective:
             compile_forward(policy.net)
 
     def modules(self) -> dict[str, torch.nn.Module]:
-        return {"policy": self.policy}
+        if self.ema is None:
+            return {"policy": self.policy}
+        return {"policy": self.ema, "trained": self.policy}  # "policy" is what is published
 
     def optimizers(self) -> dict[str, torch.optim.Optimizer]:
         return {"policy": self.optimizer}
 
     def _loss(
-        self, batches: SegmentBatches, labels: torch.Tensor, idx: torch.Tensor
+        self,
+        policy: SkillPolicy | MixturePolicy,
+        batches: SegmentBatches,
+        labels: torch.Tensor,
+        idx: torch.Tensor,
     ) -> torch.Tensor:
         segment = batches.take(idx)
-        d, h = self.policy.obs_dim, self.policy.history
+        d, h = policy.obs_dim, policy.history
         state = segment[:, 0, :d]
         past = batches.past(idx, h - 1)[..., :d] if h > 1 else None
-        if isinstance(self.policy, MixturePolicy):
-            return self.policy.nll(state, past, segment)
-        z = F.one_hot(labels[idx].to(segment.device), self.policy.num_skills).float()
-        return F.mse_loss(self.policy(state, z, past), segment)
+        if isinstance(policy, MixturePolicy):
+            return policy.nll(state, past, segment)
+        z = F.one_hot(labels[idx].to(segment.device), policy.num_skills).float()
+        return F.mse_loss(policy(state, z, past), segment)
 
     def step(self, t: int) -> Metrics:
         batches, labels = self.train
         idx = torch.randint(0, len(batches), (self.batch_size,), device=batches.device)
         with autocast(batches.device, self.precision):
-            loss = self._loss(batches, labels, idx)
+            loss = self._loss(self.policy, batches, labels, idx)
         set_learning_rate(self.optimizer, self.learning_rate, self.lr_schedule, t, self.steps)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         self.optimizer.step()
+        if self.ema is not None:
+            ema_update(self.ema, self.policy, min(self.ema_decay, (1 + t) / (10 + t)))
         return {"loss/imitation": loss.detach()}
 
     def validate(self) -> dict[str, float]:
@@ -151,4 +165,5 @@ class ImitationObjective:
         n = min(len(batches), 1024)
         idx = torch.linspace(0, len(batches) - 1, n).long().to(batches.device)
         with torch.no_grad():
-            return {"val/imitation": float(self._loss(batches, labels, idx))}
+            policy = self.ema if self.ema is not None else self.policy
+            return {"val/imitation": float(self._loss(policy, batches, labels, idx))}

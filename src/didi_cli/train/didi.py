@@ -490,10 +490,13 @@ def train_skills(
             f"method {config.method} distils a {wanted} prior; {prior_artifact.ref} is {model}",
             hint=f"train one with didi train-prior --set model={wanted}",
         )
+    # an imitation may plan over its own horizon: it reads the prior's normaliser alone
     obs_dim, act_dim, horizon = prior.obs_dim, prior.act_dim, prior.config.horizon
+    horizon = config.horizon or horizon
     problem = unet_problem(config.channels, config.dim_mults, horizon)
     if problem:
-        raise UsageError(f"config: {problem} (the prior's horizon)", hint="change dim_mults")
+        whose = "the horizon" if config.horizon else "the prior's horizon"
+        raise UsageError(f"config: {problem} ({whose})", hint="change dim_mults")
     if isinstance(prior, DiffusionPrior):
         for key in ("bank_steps", "target_steps"):
             if getattr(config, key) <= prior.num_steps:
@@ -566,7 +569,9 @@ def train_skills(
                 "reward": REWARD_FILE,
             }
             weights = {
-                files[key]: module.state_dict() for key, module in objective.modules().items()
+                files[key]: module.state_dict()
+                for key, module in objective.modules().items()
+                if key in files  # an imitation's trained weights stay behind its average
             }
 
             def fit_idm() -> dict[str, float]:
@@ -734,4 +739,5 @@ def _imitation_objective(
         steps=config.steps,
         precision=config.precision,
         compile=config.compile,
+        ema_decay=config.ema_decay,
     )
