@@ -152,13 +152,15 @@ def test_baselines_publish_skills_that_evaluate_like_didi(
 def test_an_imitation_plans_over_its_own_horizon_and_publishes_its_average(
     didi: Didi, store: Path, prior: str
 ) -> None:
-    mixture = sets("method=single", "modes=2", "mixture_hidden=16", "execute=2")
-    args = ("train-skills", "--prior", prior, "--steps", "4", "--json", *TINY_SKILLS, *mixture)
-    trained = didi(*args, "--set", "horizon=4", "--set", "ema_decay=0.9")
+    # the shipped imitation config, made tiny
+    tiny = sets("modes=2", "mixture_hidden=16", "execute=2", *SMALL_RUN)
+    args = ("train-skills", "--prior", prior, "--steps", "4", "--json", "--config", "imitation")
+    trained = didi(*args, *tiny, "--set", "horizon=4")
     assert trained.code == 0, trained.stderr
     artifact = Store(store).resolve(trained.json()["artifact"])
+    assert artifact.manifest.config["method"] == "single"
     assert artifact.manifest.config["horizon"] == 4  # the prior's is 8
-    assert artifact.manifest.config["ema_decay"] == 0.9
+    assert artifact.manifest.config["ema_decay"] == 0.999
     lib = didi_cli.load_skills(artifact.ref, store=store)
     assert lib.plan(np.array([100.0, 200.0, 300.0, 250.0, 1.0]), skill=0).shape == (4, 7)
     ev = didi("evaluate", artifact.ref, "--samples", "4", "--episodes", "1", "--json")
@@ -166,7 +168,7 @@ def test_an_imitation_plans_over_its_own_horizon_and_publishes_its_average(
     # DIDI distils the prior's segments: their length is the prior's
     refused = didi("train-skills", "--prior", prior, *TINY_SKILLS, "--set", "horizon=4")
     assert refused.code == 2 and "horizon" in refused.stderr and "didi" in refused.stderr
-    late = didi(*args, "--set", "execute=6", "--set", "horizon=4", "--name", "late")
+    late = didi(*args, *tiny, "--set", "execute=6", "--set", "horizon=4", "--name", "late")
     assert late.code == 2 and "execute (6) exceeds" in late.stderr
 
 
