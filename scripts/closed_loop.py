@@ -7,7 +7,7 @@ every method), and a table of the closed-loop numbers (mean ± std over seeds) w
 run's training time. Finished artifacts are kept, so a rerun skips them.
 
     python scripts/closed_loop.py --store runs/closed-loop
-    python scripts/closed_loop.py --datasets pusht-human --methods single-mixture --seeds 0
+    python scripts/closed_loop.py --datasets pusht-human --methods imitation --seeds 0
 """
 
 from __future__ import annotations
@@ -26,26 +26,13 @@ from runner import ROOT, Job, Runner, commit, gpu
 
 DATASETS = ("pusht-human", "push-t-mix", "push-f-mix", "push-7-mix")
 PUSHT_HUMAN = ROOT.parent / "shared" / "datasets" / "pusht_cchi_v7_replay.zarr"
-# name -> (train-skills settings, evaluate settings)
+# name -> (train-skills arguments, evaluate settings)
 METHODS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     "didi": ((), ()),
     "didi-execute-8": ((), ("replan_every=8",)),
-    "single": (("method=single",), ()),
-    "single-mixture": (
-        (
-            "method=single",
-            "modes=5",
-            "history=2",
-            "execute=8",
-            "act_by=plan",
-            "batch_size=256",
-            "val_every=2000",
-            "checkpoint_every=2000",
-        ),
-        (),
-    ),
+    "single": (("--set", "method=single"), ()),
+    "imitation": (("--config", "imitation"), ()),  # the mixture imitation that acts
 }
-STEPS = {"single-mixture": 20000}  # training steps where the default is not the method's
 COLUMNS = (
     ("max_reward_mean", "mean max reward"),
     ("max_reward_min_skill", "worst skill"),
@@ -63,14 +50,13 @@ def skills_name(dataset: str, method: str, seed: int) -> str:
 
 
 def jobs(dataset: str, method: str, seed: int, skills: int, steps: int | None) -> Job:
-    sets, _ = METHODS[method]
+    extra, _ = METHODS[method]
     name = skills_name(dataset, method, seed)
     args = ["train-skills", "--prior", f"prior/{dataset}", "--name", name]
     args += ["--seed", str(seed), "--skills", str(skills)]
-    if steps or method in STEPS:
-        args += ["--steps", str(steps or STEPS[method])]
-    for s in sets:
-        args += ["--set", s]
+    if steps:
+        args += ["--steps", str(steps)]
+    args += extra
     return Job("skills", name, tuple(args))
 
 
@@ -145,8 +131,8 @@ def write(
         f" {', '.join(map(str, args.seeds))}.",
         "",
         "Methods: " + "; ".join(
-            f"`{m}`: train-skills {' '.join('--set ' + s for s in METHODS[m][0]) or 'defaults'}"
-            + (f" --steps {args.skill_steps or STEPS[m]}" if args.skill_steps or m in STEPS else "")
+            f"`{m}`: train-skills {' '.join(METHODS[m][0]) or 'defaults'}"
+            + (f" --steps {args.skill_steps}" if args.skill_steps else "")
             + (f", evaluated with {', '.join(METHODS[m][1])}" if METHODS[m][1] else "")
             for m in args.methods
         ) + ".",

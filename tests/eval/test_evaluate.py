@@ -11,7 +11,9 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from didi_cli.eval.evaluate import EvalConfig, _executed_segments
+from didi_cli.data.episodes import EvalLabels, from_episode_list
+from didi_cli.data.view import DatasetView
+from didi_cli.eval.evaluate import EvalConfig, _executed_segments, _strategy_of_rollouts
 from didi_cli.eval.rollout import Rollouts
 from didi_cli.report import video
 from didi_cli.report.publish import publish_evaluation
@@ -34,6 +36,23 @@ def test_executed_segments_are_the_first_steps_as_taken_and_skip_short_episodes(
     assert _executed_segments([short], horizon=4).shape[0] == 0
     np.testing.assert_array_equal(segments[1, :, :2], obs[2, :4])
     np.testing.assert_array_equal(segments[1, :, 2], actions[2, :4, 0])
+
+
+def test_a_rollouts_strategy_is_read_over_the_datas_episode_length() -> None:
+    # two labelled ways of 10 steps each: right (+x) and left (-x)
+    ways = [np.outer(np.arange(10), [sign, 0.0]) for sign in (1.0, -1.0, 1.0, -1.0)]
+    episodes = from_episode_list(ways, [np.zeros((10, 1))] * 4, source="test")
+    labels = EvalLabels(mode=np.repeat([0, 1, 0, 1], 10), names=("right", "left"))
+    view = DatasetView(None, episodes, np.arange(4), np.arange(0))  # type: ignore[arg-type]
+    # 40-step episodes: right for 10 steps, then left for 30 (their end is left of the start)
+    path = np.concatenate([np.arange(11), 10 - 2 * np.arange(1, 31)]).astype(float)
+    obs = np.zeros((3, 41, 2))
+    obs[:, :, 0] = path
+    r = Rollouts(obs, np.zeros((3, 40, 1)), np.zeros((3, 40)), np.full(3, 40), np.zeros(3, bool),
+                 [{}] * 3)  # fmt: skip
+    part = _strategy_of_rollouts(view, labels, [r])
+    assert part.per_skill[0] == {"rollout_mode": "right", "rollout_mode_purity": 1.0}
+    assert part.metrics["rollout_mode_coverage"] == 0.5
 
 
 def _evaluated(tmp_path: Path, **settings: object) -> tuple[Path, list[int], dict[str, str]]:

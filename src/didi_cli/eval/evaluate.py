@@ -443,16 +443,20 @@ def rollout_scores(
 
 def _strategy_of_rollouts(view: DatasetView, labels: EvalLabels, results: list[Rollouts]) -> Part:
     """Evaluation only: each skill's closed-loop strategy, the labelled strategy whose
-    episodes' mean net displacement is nearest its episodes'."""
+    episodes' mean net displacement is nearest its episodes' over as many steps as the
+    data's episodes last (their median length: a 300-step episode's whole displacement
+    is not comparable with an 86-step one's)."""
     ep = view.episodes
     disp = ep.observations[ep.episode_ends - 1] - ep.observations[ep.episode_starts]
+    span = int(np.median(ep.episode_ends - ep.episode_starts)) - 1
     ep_mode = labels.mode[ep.episode_starts]
     scale = M.std_scale(ep.observations.std(axis=0))
     centroids = np.stack([disp[ep_mode == j].mean(0) for j in np.unique(ep_mode)]) / scale
     part = Part()
     covered = set()
     for r in results:
-        final = r.observations[np.arange(len(r.lengths)), r.lengths] - r.observations[:, 0]
+        at = np.minimum(r.lengths, span)
+        final = r.observations[np.arange(len(at)), at] - r.observations[:, 0]
         assigned = np.argmin((((final / scale)[:, None, :] - centroids[None]) ** 2).sum(-1), axis=1)
         counts = np.bincount(assigned, minlength=len(centroids))
         best = int(counts.argmax())
