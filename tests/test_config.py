@@ -69,3 +69,17 @@ def test_a_shipped_config_is_named_and_every_one_is_valid_for_train_skills(
     with pytest.raises(UsageError) as err:
         resolve(SkillConfig, config_file=Path("nope"))
     assert "locomotion" in (err.value.hint or "")
+
+
+@pytest.mark.parametrize("imitation_only", ["modes=3", "history=2", "horizon=16", "ema_decay=0.9"])
+def test_an_imitations_settings_are_refused_where_no_imitation_reads_them(
+    imitation_only: str,
+) -> None:
+    from didi_cli.skills.config import SkillConfig
+
+    key = imitation_only.split("=")[0]
+    assert resolve(SkillConfig, sets=["method=single", imitation_only]).method == "single"
+    # DIDI, and single with a reward (DIDI's objective with one skill), read none of them
+    for method in (["method=didi"], ["method=single", "reward_weight=0.5"]):
+        with pytest.raises(UsageError, match=key):
+            resolve(SkillConfig, sets=[*method, imitation_only])

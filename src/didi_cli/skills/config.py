@@ -201,24 +201,25 @@ class SkillConfig(Config):
             raise ValueError(
                 f"noise_low ({self.noise_low}) cannot exceed noise_high ({self.noise_high})"
             )
-        if self.modes > 1 and self.method != "single":
-            raise ValueError(f"modes > 1 mixes the imitation of method=single, not {self.method}")
-        # single with a reward is DIDI's objective with one skill (the prior's samples)
+        # single with a reward is DIDI's objective with one skill (the prior's samples): it
+        # reads none of the imitation's settings
         imitation = self.method == "kmeans-di" or (
             self.method == "single" and not self.reward_weight
         )
-        for key, unset in (("ema_decay", 0.0), ("horizon", None)):
-            if getattr(self, key) != unset and not imitation:
+        what = self.method + (" with reward_weight > 0" if self.method == "single" else "")
+        if self.modes > 1 and not (imitation and self.method == "single"):
+            raise ValueError(f"modes > 1 mixes the imitation of method=single, not {what}")
+        only_imitations = {
+            "ema_decay": self.ema_decay > 0,
+            "horizon": self.horizon is not None,
+            "history > 1": self.history > 1,
+        }
+        for key, asked in only_imitations.items():
+            if asked and not imitation:
                 raise ValueError(
                     f"{key} is a setting of an imitation (kmeans-di, or single without a "
-                    f"reward), not of {self.method}"
-                    + (" with reward_weight > 0" if self.method == "single" else "")
+                    f"reward), not of {what}"
                 )
-        if self.history > 1 and self.method not in ("single", "kmeans-di"):
-            raise ValueError(
-                f"history > 1 is read by the imitation methods (single, kmeans-di), "
-                f"not yet by {self.method}"
-            )
         return self
 
     @property

@@ -491,8 +491,8 @@ def train_skills(
             hint=f"train one with didi train-prior --set model={wanted}",
         )
     # an imitation may plan over its own horizon: it reads the prior's normaliser alone
-    obs_dim, act_dim, horizon = prior.obs_dim, prior.act_dim, prior.config.horizon
-    horizon = config.horizon or horizon
+    obs_dim, act_dim = prior.obs_dim, prior.act_dim
+    horizon = config.horizon or prior.config.horizon
     problem = unet_problem(config.channels, config.dim_mults, horizon)
     if problem:
         whose = "the horizon" if config.horizon else "the prior's horizon"
