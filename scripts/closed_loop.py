@@ -29,7 +29,7 @@ PUSHT_HUMAN = ROOT.parent / "shared" / "datasets" / "pusht_cchi_v7_replay.zarr"
 # name -> (train-skills arguments, evaluate settings)
 METHODS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     "didi": ((), ()),
-    "didi-execute-8": ((), ("replan_every=8",)),
+    "didi-replan-1": ((), ("replan_every=1",)),  # a plan every step, as before whole plans
     "single": (("--set", "method=single"), ()),
     "imitation": (("--config", "imitation"), ()),  # the mixture imitation that acts
 }

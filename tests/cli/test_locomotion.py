@@ -107,7 +107,11 @@ def test_reward_guided_skills_evaluate_with_scores_figure_and_clips(
     )
     planner = didi("train-skills", "--prior", cheetah_prior, "--json", *planner_sets)
     assert planner.code == 0, planner.stderr
-    assert "reward.pt" in Store(store).resolve(planner.json()["artifact"]).manifest.files
+    planner_art = Store(store).resolve(planner.json()["artifact"])
+    assert "reward.pt" in planner_art.manifest.files
+    # a walker replans every step (whole plans run open loop stop it), and so does its planner
+    assert Store(store).resolve("skills/halfcheetah-mix").manifest.config["execute"] == 1
+    assert planner_art.manifest.config["execute"] == 1
     ev = didi(
         "evaluate",
         planner.json()["artifact"],

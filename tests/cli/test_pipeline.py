@@ -82,6 +82,9 @@ def test_chain_through_pipes_and_python_api(
     # the plan carries the executed actions: act is its first, the executor's by default
     np.testing.assert_allclose(lib.act(start, skill=0), plan[0, 5:], rtol=1e-5, atol=1e-4)
     assert isinstance(lib, didi_cli.Skills) and lib.executor is not None
+    # closed loop executes each plan whole unless told otherwise, and the record says so
+    assert lib.execute == lib.horizon == 8
+    assert Store(store).resolve("skills/push-t-mix").manifest.config["execute"] == 8
     assert not np.allclose(lib.act(start, skill=0), _own_first_action(lib, start))
 
 

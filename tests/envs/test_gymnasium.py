@@ -15,6 +15,7 @@ from gymnasium.utils.env_checker import check_env
 
 from didi_cli.envs import (
     LOCOMOTION_IDS,
+    default_execute,
     locomotion_name,
     make,
     push_shape,
@@ -149,3 +150,10 @@ def test_locomotion_versions_without_the_state_reset_are_refused() -> None:
     assert not simulable("HalfCheetah-v2")
     with pytest.raises(UsageError, match="no state-resettable HalfCheetah-v2"):
         make("HalfCheetah-v2")
+
+
+def test_plans_run_whole_unless_the_body_needs_feedback_every_step() -> None:
+    for env_id in ("didi/PushT-v0", "didi/PushT-legacy-v0", "didi/FrankaKitchen-v1", None):
+        assert default_execute(env_id, 32) == 32
+    for env_id in ("HalfCheetah-v4", "didi/Hopper-v5", "didi/Walker2d-v4"):
+        assert default_execute(env_id, 32) == 1

@@ -13,7 +13,7 @@ from PIL import Image
 
 from didi_cli.data.episodes import EvalLabels, from_episode_list
 from didi_cli.data.view import DatasetView
-from didi_cli.eval.evaluate import EvalConfig, _executed_segments, _strategy_of_rollouts
+from didi_cli.eval.evaluate import EvalConfig, _executed_segments, _mode_of_rollouts
 from didi_cli.eval.rollout import Rollouts
 from didi_cli.report import video
 from didi_cli.report.publish import publish_evaluation
@@ -38,21 +38,26 @@ def test_executed_segments_are_the_first_steps_as_taken_and_skip_short_episodes(
     np.testing.assert_array_equal(segments[1, :, 2], actions[2, :4, 0])
 
 
-def test_a_rollouts_strategy_is_read_over_the_datas_episode_length() -> None:
-    # two labelled ways of 10 steps each: right (+x) and left (-x)
-    ways = [np.outer(np.arange(10), [sign, 0.0]) for sign in (1.0, -1.0, 1.0, -1.0)]
-    episodes = from_episode_list(ways, [np.zeros((10, 1))] * 4, source="test")
-    labels = EvalLabels(mode=np.repeat([0, 1, 0, 1], 10), names=("right", "left"))
+def test_a_rollouts_strategy_is_judged_as_plans_are_over_the_datas_episode_length() -> None:
+    # two labelled ways of 40 steps each: right (+x) and left (-x)
+    ways = [np.outer(np.arange(40), [sign, 0.0]) for sign in (1.0, -1.0, 1.0, -1.0)]
+    episodes = from_episode_list(ways, [np.zeros((40, 1))] * 4, source="test")
+    labels = EvalLabels(mode=np.repeat([0, 1, 0, 1], 40), names=("right", "left"))
     view = DatasetView(None, episodes, np.arange(4), np.arange(0))  # type: ignore[arg-type]
-    # 40-step episodes: right for 10 steps, then left for 30 (their end is left of the start)
-    path = np.concatenate([np.arange(11), 10 - 2 * np.arange(1, 31)]).astype(float)
-    obs = np.zeros((3, 41, 2))
+    # 120-step episodes: right for 40 steps, then left for 80
+    path = np.concatenate([np.arange(41), 40 - np.arange(1, 81)]).astype(float)
+    obs = np.zeros((3, 121, 2))
     obs[:, :, 0] = path
-    r = Rollouts(obs, np.zeros((3, 40, 1)), np.zeros((3, 40)), np.full(3, 40), np.zeros(3, bool),
-                 [{}] * 3)  # fmt: skip
-    part = _strategy_of_rollouts(view, labels, [r])
+    r = Rollouts(obs, np.zeros((3, 120, 1)), np.zeros((3, 120)), np.full(3, 120),
+                 np.zeros(3, bool), [{}] * 3)  # fmt: skip
+    config = EvalConfig()
+    part = _mode_of_rollouts(view, labels, [r], config, within=40)
     assert part.per_skill[0] == {"rollout_mode": "right", "rollout_mode_purity": 1.0}
     assert part.metrics["rollout_mode_coverage"] == 0.5
+    # over whole episodes the later windows go left: the same skill reads as mostly left
+    whole = _mode_of_rollouts(view, labels, [r], config)
+    assert whole.per_skill[0]["rollout_mode"] == "left"
+    assert whole.per_skill[0]["rollout_mode_purity"] == 0.6667  # 2 of its 3 windows
 
 
 def _evaluated(tmp_path: Path, **settings: object) -> tuple[Path, list[int], dict[str, str]]:

@@ -40,6 +40,7 @@ def tiny_skills(store: Store, kind: str, seed: int = 0, **settings: Any) -> Arti
             "channels": 8,
             "dim_mults": (1, 2),
             "idm_lookahead": 3,
+            "execute": 1,
             **KINDS[kind],
             **settings,
             "obs_dim": OBS,

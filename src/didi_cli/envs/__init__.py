@@ -155,6 +155,14 @@ def simulable(env_id: str | None) -> bool:
     return didi_locomotion_id(env_id) in LOCOMOTION_IDS and mujoco_available()
 
 
+def default_execute(env_id: str | None, horizon: int) -> int:
+    """The planned actions a controller executes between plans unless told: the whole plan
+    where an action is a target the body holds between plans (Push's agent, Kitchen's arm:
+    replanned every step their plans stall), one where it is a torque on a body that needs
+    feedback every step (the locomotion walkers: whole plans run open loop stop them)."""
+    return 1 if env_id and locomotion_name(env_id) is not None else horizon
+
+
 def register_envs() -> None:
     """Registers didi's ids; safe to call again (re-registering would only warn)."""
     push: list[tuple[str, dict[str, object]]] = [

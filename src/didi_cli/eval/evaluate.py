@@ -416,7 +416,7 @@ def rollout_scores(
         part.metrics["return_mean"] = round(float(np.mean([r.returns.mean() for r in results])), 6)
         part.notes["closed_loop"] = KITCHEN_NOTE.format(**shape)
         if labels is not None:
-            part.add(_subtask_of_rollouts(view, labels, results, config))
+            part.add(_mode_of_rollouts(view, labels, results, config))
         return part
     metrics, per_skill = push_scores(results, std)
     for entry, r in zip(per_skill, results, strict=True):
@@ -437,71 +437,57 @@ def rollout_scores(
     if cov:
         part.metrics["final_coverage_mean"] = round(float(np.mean(cov)), 6)
     if labels is not None:
-        part.add(_strategy_of_rollouts(view, labels, results))
+        # a strategy is what the data's episodes do: as many steps as they last (their
+        # median), not what a 300-step episode does once its push is done
+        ends = view.episodes.episode_ends - view.episodes.episode_starts
+        part.add(_mode_of_rollouts(view, labels, results, config, int(np.median(ends))))
     return part
 
 
-def _strategy_of_rollouts(view: DatasetView, labels: EvalLabels, results: list[Rollouts]) -> Part:
-    """Evaluation only: each skill's closed-loop strategy, the labelled strategy whose
-    episodes' mean net displacement is nearest its episodes' over as many steps as the
-    data's episodes last (their median length: a 300-step episode's whole displacement
-    is not comparable with an 86-step one's)."""
-    ep = view.episodes
-    disp = ep.observations[ep.episode_ends - 1] - ep.observations[ep.episode_starts]
-    span = int(np.median(ep.episode_ends - ep.episode_starts)) - 1
-    ep_mode = labels.mode[ep.episode_starts]
-    scale = M.std_scale(ep.observations.std(axis=0))
-    centroids = np.stack([disp[ep_mode == j].mean(0) for j in np.unique(ep_mode)]) / scale
-    part = Part()
-    covered = set()
-    for r in results:
-        at = np.minimum(r.lengths, span)
-        final = r.observations[np.arange(len(at)), at] - r.observations[:, 0]
-        assigned = np.argmin((((final / scale)[:, None, :] - centroids[None]) ** 2).sum(-1), axis=1)
-        counts = np.bincount(assigned, minlength=len(centroids))
-        best = int(counts.argmax())
-        purity = counts[best] / len(assigned)
-        part.per_skill.append({
-            "rollout_mode": labels.names[best] if labels.names else best,
-            "rollout_mode_purity": round(float(purity), 4),
-        })  # fmt: skip
-        if purity >= 0.5:
-            covered.add(best)
-    part.metrics["rollout_mode_coverage"] = round(len(covered) / len(centroids), 6)
-    return part
-
-
-def _subtask_of_rollouts(
-    view: DatasetView, labels: EvalLabels, results: list[Rollouts], config: EvalConfig
+def _mode_of_rollouts(
+    view: DatasetView,
+    labels: EvalLabels,
+    results: list[Rollouts],
+    config: EvalConfig,
+    within: int | None = None,
 ) -> Part:
-    """Evaluation only: the labelled mode each skill's closed-loop behaviour follows, where
-    a mode changes within an episode (Kitchen's subtask under way): every ``WINDOW``-step
-    window of its episodes judged by a 5-NN on real windows labelled with the mode at their
-    start, the majority over its windows."""
+    """Evaluation only: the labelled mode each skill's closed-loop behaviour follows, judged
+    as the plans are: every ``WINDOW``-step window of its episodes (those inside their first
+    ``within`` steps, where given) by a 5-NN on real windows labelled with the mode at their
+    start, the majority over its windows; a mode is covered by a skill that follows it in at
+    least half its windows."""
     ep = view.episodes
     std = ep.observations.std(axis=0)
     seg = make_segments(ep, WINDOW)
     idx = np.random.default_rng(config.seed).permutation(len(seg))[:20000]
     real = seg.gather(idx)[..., : ep.obs_dim]
     real_feats = M.displacement_features(real, std, config.stride)
+    real_mode = labels.mode[seg.locate(idx)[0]]
+    n_modes = len(labels.names) or int(labels.mode.max()) + 1
     part = Part()
+    covered = set()
     for r in results:
+        limits = r.lengths if within is None else np.minimum(r.lengths, max(within, WINDOW))
         windows = [
             r.observations[i, t : t + WINDOW]
-            for i, length in enumerate(r.lengths.tolist())
-            for t in range(0, int(length) - WINDOW + 1, WINDOW)
+            for i, limit in enumerate(limits.tolist())
+            for t in range(0, int(limit) - WINDOW + 1, WINDOW)
         ]
         if not windows:
             part.per_skill.append({"rollout_mode": "none", "rollout_mode_purity": 0.0})
             continue
         feats = M.displacement_features(np.stack(windows), std, config.stride)
-        predicted = M.knn_predict(real_feats, labels.mode[seg.locate(idx)[0]], feats)
-        counts = np.bincount(predicted, minlength=len(labels.names) or 1)
+        predicted = M.knn_predict(real_feats, real_mode, feats)
+        counts = np.bincount(predicted, minlength=n_modes)
         best = int(counts.argmax())
+        purity = float(counts[best] / len(predicted))
         part.per_skill.append({
             "rollout_mode": labels.names[best] if labels.names else best,
-            "rollout_mode_purity": round(float(counts[best] / len(predicted)), 4),
+            "rollout_mode_purity": round(purity, 4),
         })  # fmt: skip
+        if purity >= 0.5:
+            covered.add(best)
+    part.metrics["rollout_mode_coverage"] = round(len(covered) / len(np.unique(labels.mode)), 6)
     return part
 
 

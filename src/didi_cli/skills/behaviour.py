@@ -140,7 +140,7 @@ class Skills(Behaviour):
         env_id: str | None = None,
         artifact: Artifact | None = None,
         device: str = "cpu",
-        execute: int = 1,
+        execute: int | None = None,
     ) -> None:
         self.artifact = artifact
         self.device = torch.device(device)
@@ -148,7 +148,8 @@ class Skills(Behaviour):
         self.executor = executor.to(self.device).eval() if executor is not None else None
         self.history = policy.history
         self.obs_dim, self.act_dim, self.horizon = policy.obs_dim, policy.act_dim, policy.horizon
-        self.env_id, self.execute = env_id, execute
+        self.env_id = env_id
+        self.execute = self.horizon if execute is None else execute  # default: whole plans
         self.module = SkillsModule(self.policy, self.executor)  # the same weights, one forward
 
     @property

@@ -145,8 +145,11 @@ class SkillConfig(Config):
         description="single / kmeans-di: decay of the published weights' moving average "
         "(0: the trained weights)",
     )
-    execute: int = Field(
-        default=1, gt=0, description="closed loop: actions of each plan executed before the next"
+    execute: int | None = Field(
+        default=None,
+        gt=0,
+        description="closed loop: actions of each plan executed before the next (default: "
+        "the whole plan, H; 1 on locomotion)",
     )
     idm_lookahead: int = Field(
         default=12, gt=0, description="inverse dynamics: a_t from s_t and s_t+k (at most H - 2)"
@@ -235,6 +238,7 @@ class SkillsRecord(SkillConfig):
     obs_dim: int = Field(gt=0)
     act_dim: int = Field(gt=0)
     horizon: int = Field(gt=1)
+    execute: int = Field(gt=0)  # resolved at training: the whole plan where none was asked
     prior: str
     dataset: str
     skill_encoding: Literal["one-hot"] = "one-hot"

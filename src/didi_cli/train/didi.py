@@ -45,6 +45,7 @@ import torch.nn.functional as F
 
 from didi_cli.data.view import DatasetView, open_dataset
 from didi_cli.data.windows import make_segments
+from didi_cli.envs import default_execute
 from didi_cli.errors import UsageError
 from didi_cli.models.diffusion import DiffusionPrior
 from didi_cli.models.nets import unet_problem
@@ -509,7 +510,7 @@ def train_skills(
                     f"diffusion_steps ({prior.num_steps})",
                     hint=f"use --set {key}=N with N <= {prior.num_steps}",
                 )
-    if config.execute > horizon:
+    if config.execute is not None and config.execute > horizon:
         raise UsageError(
             f"execute ({config.execute}) exceeds the plan's length H = {horizon}",
             hint=f"use --set execute=N with N <= {horizon}",
@@ -546,6 +547,7 @@ def train_skills(
                     "obs_dim": obs_dim,
                     "act_dim": act_dim,
                     "horizon": horizon,
+                    "execute": config.execute or default_execute(view.env_id, horizon),
                     # execute() reads the path from row 1, so row 0 has a target only to H - 2
                     "idm_lookahead": max(1, min(config.idm_lookahead, horizon - 2)),
                 }
@@ -650,6 +652,7 @@ def _publish_planner(
             **{key: getattr(g, key) for key in kept},
             "prior": prior_artifact.ref,
             "guide": guide.ref,
+            "execute": config.execute or g.execute,  # by default, as the guide acts
         }
     ).model_dump(mode="json")
     require_reward(config.planner, guide.has_file(REWARD_FILE), guide.ref)
