@@ -30,6 +30,7 @@ PUSHT_HUMAN = ROOT.parent / "shared" / "datasets" / "pusht_cchi_v7_replay.zarr"
 METHODS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     "didi": ((), ()),
     "didi-replan-1": ((), ("replan_every=1",)),  # a plan every step, as before whole plans
+    "didi-reward": (("--set", "reward_weight=10"), ()),  # the goal-coverage reward's target
     "single": (("--set", "method=single"), ()),
     "imitation": (("--config", "imitation"), ()),  # the mixture imitation that acts
 }
@@ -45,7 +46,8 @@ COLUMNS = (
 
 
 def skills_name(dataset: str, method: str, seed: int) -> str:
-    trained_as = "didi" if method.startswith("didi") else method
+    # methods that differ only in how they are evaluated share their trained skills
+    trained_as = next(m for m, (train, _) in METHODS.items() if train == METHODS[method][0])
     return f"{dataset}-{trained_as}-s{seed}"
 
 
