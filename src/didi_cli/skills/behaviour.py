@@ -11,7 +11,7 @@ import numpy.typing as npt
 import torch
 from torch import nn
 
-from didi_cli.envs import action_bounds, simulable
+from didi_cli.envs import action_bounds, default_execute, simulable
 from didi_cli.errors import UsageError
 from didi_cli.models.skills import InverseDynamics, MixturePolicy, SkillPolicy
 from didi_cli.skills.controller import Controller
@@ -149,7 +149,7 @@ class Skills(Behaviour):
         self.history = policy.history
         self.obs_dim, self.act_dim, self.horizon = policy.obs_dim, policy.act_dim, policy.horizon
         self.env_id = env_id
-        self.execute = self.horizon if execute is None else execute  # default: whole plans
+        self.execute = default_execute(env_id, self.horizon) if execute is None else execute
         self.module = SkillsModule(self.policy, self.executor)  # the same weights, one forward
 
     @property
